@@ -1,0 +1,102 @@
+"""`img2cad` command line. Each subcommand lives in its own module, imported lazily
+so `img2cad validate` does not pay for importing CadQuery or torch.
+
+Every command exits non-zero with one line per failed input on stderr and writes
+nothing partial.
+"""
+
+import argparse
+import sys
+
+
+def _validate(args):
+    from freecad_img2cad import program
+
+    failed = 0
+    for path in args.programs:
+        try:
+            prog = program.load(path)
+        except program.ProgramError as e:
+            print("error: %s" % e, file=sys.stderr)
+            failed += 1
+            continue
+        print("%s: ok (%s, %d parts)" % (path, prog.category, len(prog.parts)))
+    return 1 if failed else 0
+
+
+def _build(args):
+    from . import builds
+
+    return builds.main(args)
+
+
+def _fcstd(args):
+    from . import freecad_runner
+
+    return freecad_runner.main(args)
+
+
+def _structure(args):
+    from . import structure_command
+
+    return structure_command.main(args)
+
+
+def _deepcad(args):
+    from . import deepcad_h5
+
+    return deepcad_h5.main(args)
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="img2cad", description="Img2CAD: one photo of furniture to an editable CAD program.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    v = sub.add_parser("validate", help="check program files and report the first defect of each")
+    v.add_argument("programs", nargs="+", metavar="PROGRAM")
+    v.set_defaults(run=_validate)
+
+    b = sub.add_parser("build", help="program -> DIR/<stem>.stl and DIR/<stem>.step via CadQuery")
+    b.add_argument("programs", nargs="+", metavar="PROGRAM")
+    b.add_argument("--out", required=True, metavar="DIR")
+    b.add_argument("--formats", default="stl,step", help="comma list of stl, step, obj, glb, png (default: stl,step)")
+    b.add_argument("--timeout", type=float, default=60.0, help="seconds per program before the build is killed")
+    b.set_defaults(run=_build)
+
+    f = sub.add_parser("fcstd", help="program -> DIR/<stem>.FCStd (+ .step) built by FreeCADCmd as a PartDesign tree")
+    f.add_argument("programs", nargs="+", metavar="PROGRAM")
+    f.add_argument("--out", required=True, metavar="DIR")
+    f.add_argument("--freecadcmd", default=None, help="FreeCADCmd executable (default: freecadcmd on PATH)")
+    f.add_argument("--timeout", type=float, default=300.0, help="seconds for the whole FreeCADCmd run")
+    f.set_defaults(run=_fcstd)
+
+    s = sub.add_parser("structure", help="print the structure-only view of programs in the structure language")
+    s.add_argument("programs", nargs="+", metavar="PROGRAM")
+    s.set_defaults(run=_structure)
+
+    d = sub.add_parser("deepcad", help="convert between programs and the official Img2CAD/DeepCAD cad.h5 layout")
+    dsub = d.add_subparsers(dest="direction", required=True)
+    di = dsub.add_parser("import", help="cad.h5 -> DIR/<name>.img2cad.json")
+    di.add_argument("h5", nargs="+", metavar="CAD_H5")
+    di.add_argument("--category", required=True, choices=("chair", "table", "storagefurniture"))
+    di.add_argument("--size", type=float, default=None, metavar="MM", help="real size of the largest side (default: per category)")
+    di.add_argument("--out", required=True, metavar="DIR")
+    de = dsub.add_parser("export", help="program -> DIR/<stem>/cad.h5")
+    de.add_argument("programs", nargs="+", metavar="PROGRAM")
+    de.add_argument("--out", required=True, metavar="DIR")
+    d.set_defaults(run=_deepcad)
+    return p
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    try:
+        code = args.run(args)
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        code = 130
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()
