@@ -522,10 +522,10 @@ def _check_profile(profile, path):
         lpath = path + (".outer" if k == 0 else ".holes[%d]" % (k - 1))
         _check_loop(loop, lpath)
         poly = loop.polygon()
-        if planar.signed_area(poly) <= 0:
-            raise ProgramError(lpath, "loop is clockwise; loops must run counter-clockwise")
         if planar.polygon_self_intersects(poly):
             raise ProgramError(lpath, "loop intersects itself")
+        if planar.signed_area(poly) <= 0:
+            raise ProgramError(lpath, "loop is clockwise; loops must run counter-clockwise")
         polys.append((lpath, poly))
     outer_path, outer = polys[0]
     for k, (hpath, hole) in enumerate(polys[1:]):

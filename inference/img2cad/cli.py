@@ -48,6 +48,12 @@ def _deepcad(args):
     return deepcad_h5.main(args)
 
 
+def _data(args):
+    from .data import commands
+
+    return commands.main(args)
+
+
 def parser():
     p = argparse.ArgumentParser(prog="img2cad", description="Img2CAD: one photo of furniture to an editable CAD program.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -85,6 +91,18 @@ def parser():
     de.add_argument("programs", nargs="+", metavar="PROGRAM")
     de.add_argument("--out", required=True, metavar="DIR")
     d.set_defaults(run=_deepcad)
+
+    g = sub.add_parser("data", help="procedural CAD-ified furniture: programs, meshes, renders")
+    gsub = g.add_subparsers(dest="action", required=True)
+    gen = gsub.add_parser("generate", help="generate a dataset (deterministic for a seed, resumable)")
+    gen.add_argument("--category", required=True, choices=("chair", "table", "storagefurniture"))
+    gen.add_argument("-n", type=int, required=True, metavar="N", help="number of objects")
+    gen.add_argument("--out", required=True, metavar="DIR")
+    gen.add_argument("--seed", type=int, default=0)
+    gen.add_argument("--workers", type=int, default=1)
+    gen.add_argument("--views", type=int, default=2, help="renders per object: the frontal view plus N-1 arbitrary views")
+    gen.add_argument("--size", type=int, default=512, help="render size in pixels")
+    g.set_defaults(run=_data)
     return p
 
 
