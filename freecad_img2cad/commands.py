@@ -1,0 +1,193 @@
+"""The Img2CAD workbench commands and the plain functions behind them.
+
+All the work is in `import_program`, `build_program`, `export_program` and `export_step`,
+which need no GUI: the menu commands, File > Open, the headless batch converter and the
+freecadcmd tests all run exactly the same code. The command classes only add file dialogs,
+message boxes and view fitting.
+"""
+
+import os
+
+import FreeCAD
+
+from . import builder, program, readback, resources
+
+IMPORT_TRANSACTION = "Import CAD program"
+PROGRAM_FILTER = "Img2CAD program (*%s)" % program.SUFFIX
+STEP_FILTER = "STEP (*.step *.stp)"
+PREFERENCES = "User parameter:BaseApp/Preferences/Mod/Img2CAD"
+# Failures a user can cause and fix (LookupError: no model in the document); anything else
+# is a bug and keeps its traceback.
+USER_ERRORS = (program.ProgramError, builder.BuildError, LookupError, OSError)
+
+
+# ----------------------------------------------------------------------------- logic
+
+
+def import_program(doc, path, progress=None):
+    """Load the program file `path` and build it into `doc` as one undo step.
+
+    Raises ProgramError (bad file) or BuildError (a feature failed); `doc` is then unchanged.
+    """
+    return build_program(doc, program.load(path), progress)
+
+
+def build_program(doc, prog, progress=None):
+    """Build `prog` into `doc` inside one transaction; on failure the builder removes what it
+    added and the transaction is aborted, so the document and its undo stack are unchanged."""
+    doc.openTransaction(IMPORT_TRANSACTION)
+    try:
+        model = builder.build(doc, prog, progress)
+    except BaseException:
+        doc.abortTransaction()
+        raise
+    doc.commitTransaction()
+    return model
+
+
+def export_program(doc, path):
+    """Read the (possibly edited) model in `doc` back into a program and save it atomically."""
+    prog = readback.read_program(doc)
+    program.save(prog, path)
+    return prog
+
+
+def export_step(doc, path):
+    """Write the model in `doc` as one STEP file (atomically)."""
+    model = builder.find_model(doc)
+    builder.export_step(model, path)
+    return model
+
+
+def with_suffix(path, suffixes):
+    """`path` unchanged if it ends with one of `suffixes`, else with the first one appended
+    (save dialogs do not add a double suffix such as .img2cad.json)."""
+    if path.lower().endswith(tuple(s.lower() for s in suffixes)):
+        return path
+    return path + suffixes[0]
+
+
+# ----------------------------------------------------------------------------- GUI helpers
+
+
+def choose_file(title, file_filter, save=False):
+    """A file dialog starting in the last folder used; returns a path or '' if cancelled."""
+    from PySide import QtGui
+    import FreeCADGui
+
+    params = FreeCAD.ParamGet(PREFERENCES)
+    start = params.GetString("LastFolder", os.path.expanduser("~"))
+    ask = QtGui.QFileDialog.getSaveFileName if save else QtGui.QFileDialog.getOpenFileName
+    path, _ = ask(FreeCADGui.getMainWindow(), title, start, file_filter)
+    if path:
+        params.SetString("LastFolder", os.path.dirname(path))
+    return path
+
+
+def report_error(title, error):
+    """Tell the user why an action failed: report view and a message box."""
+    from PySide import QtGui
+    import FreeCADGui
+
+    FreeCAD.Console.PrintError("%s failed: %s\n" % (title, error))
+    QtGui.QMessageBox.critical(FreeCADGui.getMainWindow(), title, "%s failed:\n\n%s" % (title, error))
+
+
+def _fit_view(doc):
+    import FreeCADGui
+
+    gui_doc = FreeCADGui.getDocument(doc.Name)
+    view = gui_doc.activeView() if gui_doc else None
+    if view is not None and hasattr(view, "fitAll"):
+        view.viewIsometric()
+        view.fitAll()
+
+
+def _has_document():
+    return FreeCAD.ActiveDocument is not None
+
+
+# ----------------------------------------------------------------------------- commands
+
+
+class _Command:
+    """Shared resources of the three commands; subclasses set the texts and Activated."""
+
+    name = menu_text = tool_tip = ""
+
+    def GetResources(self):
+        return {"Pixmap": resources.icon(self.name), "MenuText": self.menu_text, "ToolTip": self.tool_tip}
+
+
+class ImportProgramCommand(_Command):
+    name = "Img2CAD_ImportProgram"
+    menu_text = "Import CAD program…"
+    tool_tip = "Build an Img2CAD program (*.img2cad.json) as an editable PartDesign model (one undo step)"
+
+    def IsActive(self):
+        return True
+
+    def Activated(self):
+        path = choose_file(self.menu_text.rstrip("…"), PROGRAM_FILTER)
+        if not path:
+            return
+        doc = FreeCAD.ActiveDocument
+        created = doc is None
+        if created:
+            stem = program.stem(path)
+            doc = FreeCAD.newDocument(stem, stem)
+        try:
+            import_program(doc, path)
+        except USER_ERRORS as e:
+            if created:
+                FreeCAD.closeDocument(doc.Name)
+            report_error(IMPORT_TRANSACTION, e)
+            return
+        _fit_view(doc)
+
+
+class ExportProgramCommand(_Command):
+    name = "Img2CAD_ExportProgram"
+    menu_text = "Export CAD program…"
+    tool_tip = "Save the active Img2CAD model, with your spreadsheet edits, as a program file"
+
+    def IsActive(self):
+        return _has_document()
+
+    def Activated(self):
+        path = choose_file(self.menu_text.rstrip("…"), PROGRAM_FILTER, save=True)
+        if not path:
+            return
+        try:
+            export_program(FreeCAD.ActiveDocument, with_suffix(path, (program.SUFFIX,)))
+        except USER_ERRORS as e:
+            report_error("Export CAD program", e)
+
+
+class ExportStepCommand(_Command):
+    name = "Img2CAD_ExportStep"
+    menu_text = "Export STEP…"
+    tool_tip = "Save the active Img2CAD model as one STEP file with a product per part"
+
+    def IsActive(self):
+        return _has_document()
+
+    def Activated(self):
+        path = choose_file(self.menu_text.rstrip("…"), STEP_FILTER, save=True)
+        if not path:
+            return
+        try:
+            export_step(FreeCAD.ActiveDocument, with_suffix(path, (".step", ".stp")))
+        except USER_ERRORS as e:
+            report_error("Export STEP", e)
+
+
+COMMANDS = {c.name: c for c in (ImportProgramCommand(), ExportProgramCommand(), ExportStepCommand())}
+
+
+def register():
+    """Make the commands known to the GUI (called from the workbench's Initialize)."""
+    import FreeCADGui
+
+    for name, command in COMMANDS.items():
+        FreeCADGui.addCommand(name, command)

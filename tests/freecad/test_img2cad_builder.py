@@ -1,0 +1,433 @@
+"""The FreeCAD builder: program -> spreadsheet-driven PartDesign tree (run under freecadcmd).
+
+Geometry is checked against a reference solid made here from the program alone
+(program.py's frames, arcs sampled as polylines, plain Part booleans), so the
+builder's placement expressions, arc directions, Pad/Pocket directions and body
+grouping are all tested against an independent construction.
+"""
+
+import math
+import os
+import unittest
+
+import FreeCAD as App
+import Part
+
+from freecad_img2cad import builder, parameters, planar, program
+
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+EXAMPLES = ("chair", "office_chair", "pedestal_table", "cabinet")
+SAGITTA = 1e-3  # mm: largest gap between a reference arc and its polyline
+VOLUME_RTOL = 1e-4
+BOX_TOL = 0.05  # mm
+
+
+# ----------------------------------------------------------------------------- small programs
+
+
+def rect(x0, y0, x1, y1):
+    return {"start": [x0, y0], "curves": [{"type": "line", "end": p} for p in ([x1, y0], [x1, y1], [x0, y1], [x0, y0])]}
+
+
+def circle(cx, cy, r):
+    return {"curves": [{"type": "circle", "center": [cx, cy], "radius": r}]}
+
+
+def extrusion(outer, origin=(0, 0, 0), rotation=(0, 0, 0), extent=("one_sided", 10.0), operation="new", holes=()):
+    ext = {"type": extent[0], "distance": extent[1]}
+    if extent[0] == "two_sided":
+        ext["distance2"] = extent[2]
+    return {"plane": {"origin": list(origin), "rotation": list(rotation)},
+            "profile": {"outer": outer, "holes": list(holes)}, "extent": ext, "operation": operation}
+
+
+def make_program(parts, category="chair", symmetry=None):
+    """parts: [(label, instance, [extrusion dicts])]."""
+    return program.from_dict({
+        "format": program.FORMAT, "version": program.VERSION, "category": category,
+        "symmetry": symmetry or {"type": "none"},
+        "parts": [{"label": label, "instance": k, "extrusions": exts} for label, k, exts in parts]})
+
+
+def four_legs():
+    """A seat on four legs mirrored about x=0 and y=0 (legs 1..3 link to leg 0)."""
+    legs = [("leg", k, [extrusion(rect(-15, -15, 15, 15), origin=(sx * 150, sy * 120, 0), extent=("one_sided", 400.0))])
+            for k, (sx, sy) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1)))]
+    seat = ("seat", 0, [extrusion(rect(-200, -160, 200, 160), origin=(0, 0, 400), extent=("one_sided", 30.0))])
+    return make_program([seat] + legs, symmetry={"type": "reflection", "origin": [0, 0, 0], "normal": [1, 0, 0]})
+
+
+def five_spokes():
+    """Five bars turned 72 degrees apart about z around a column."""
+    spokes = [("spoke", k, [extrusion(rect(0, -20, 300, 20), origin=(0, 0, 50), rotation=(72 * k - 90, 0, 0),
+                                      extent=("one_sided", 30.0))]) for k in range(5)]
+    column = ("swivel_column", 0, [extrusion(circle(0, 0, 40), extent=("one_sided", 400.0))])
+    return make_program([column] + spokes)
+
+
+def load_example(name):
+    path = os.path.join(REPO, "examples", name + program.SUFFIX)
+    if not os.path.exists(path):
+        raise unittest.SkipTest("example %s is not written yet" % path)
+    return program.load(path)
+
+
+# ----------------------------------------------------------------------------- reference geometry
+
+
+def loop_points(loop):
+    """The loop as a polygon, arcs sampled finely enough that the chords stay within SAGITTA."""
+    points = []
+    for start, curve in loop.segments():
+        points.append(start)
+        if isinstance(curve, program.Arc):
+            radius = planar.arc_radius(start, curve.end, curve.sweep)
+            n = max(2, math.ceil(math.radians(abs(curve.sweep)) / math.sqrt(8 * SAGITTA / radius)))
+            points += [planar.arc_point(start, curve.end, curve.sweep, k / n) for k in range(1, n)]
+    return points
+
+
+def reference_prism(ext):
+    """The extrusion's solid from program.py geometry alone (frames matrices, sampled arcs)."""
+    low, high = ext.extent.span()
+    n = App.Vector(*ext.plane.normal)
+    wires = []
+    for loop in ext.profile.loops:
+        if loop.is_circle:
+            c = loop.curves[0]
+            wires.append(Part.Wire(Part.makeCircle(c.radius, App.Vector(*ext.plane.to_world(c.center)) + n * low, n)))
+            continue
+        points = [App.Vector(*ext.plane.to_world(uv)) + n * low for uv in loop_points(loop)]
+        wires.append(Part.makePolygon(points + points[:1]))
+    face = Part.Face(wires[0])
+    for hole in wires[1:]:
+        face = face.cut(Part.Face(hole))
+    return face.extrude(n * (high - low))
+
+
+def reference_part(part):
+    """Kernel semantics: the part's extrusions in order, joins fused, cuts subtracted."""
+    shape = None
+    for ext in part.extrusions:
+        prism = reference_prism(ext)
+        if shape is None:
+            shape = prism
+        elif ext.operation == "cut":
+            shape = shape.cut(prism)
+        else:
+            shape = builder.union(shape, prism)
+    return shape
+
+
+def reference_object(prog):
+    shape = None
+    for part in prog.parts:
+        solid = reference_part(part)
+        shape = solid if shape is None else builder.union(shape, solid)
+    return shape
+
+
+def part_shape(model, name):
+    shapes = [b.Shape for b in model.part_bodies[name]]
+    shape = shapes[0]
+    for other in shapes[1:]:
+        shape = builder.union(shape, other)
+    return shape
+
+
+class FreeCADCase(unittest.TestCase):
+    """A fresh document per test, closed afterwards."""
+
+    def setUp(self):
+        self.doc = App.newDocument("Img2CADTest")
+
+    def tearDown(self):
+        App.closeDocument(self.doc.Name)
+
+    def build(self, prog):
+        return builder.build(self.doc, prog)
+
+    def set_cell(self, model, part, alias, content):
+        sheet = model.model_sheet if part is None else model.sheets[part]
+        sheet.set(alias, str(content))
+        self.doc.recompute()
+
+    def assertBox(self, box, expected, tol=BOX_TOL):
+        got = (box.XMin, box.YMin, box.ZMin, box.XMax, box.YMax, box.ZMax)
+        for g, e in zip(got, expected):
+            self.assertAlmostEqual(g, e, delta=tol, msg="bound box %s, expected %s" % (got, expected))
+
+    def assertSameVolume(self, got, expected, rtol=VOLUME_RTOL):
+        self.assertLess(abs(got - expected), rtol * expected, "volume %.6g, expected %.6g" % (got, expected))
+
+    def assertBuiltValid(self, model, prog):
+        """Every generated feature recomputed cleanly and sketches are fully constrained."""
+        generated = model.provenance.Generated
+        for obj in generated:
+            self.assertFalse({"Invalid", "Error", "Touched"} & set(obj.State), "%s: %s" % (obj.Label, obj.State))
+        sketches = [o for o in generated if o.TypeId == "Sketcher::SketchObject"]
+        for sk in sketches:
+            self.assertTrue(sk.FullyConstrained, sk.Label)
+        pads = [o for o in generated if o.TypeId == "PartDesign::Pad"]
+        pockets = [o for o in generated if o.TypeId == "PartDesign::Pocket"]
+        exts = [e for p in prog.parts for e in p.extrusions]
+        self.assertEqual(len(pads), sum(e.operation != "cut" for e in exts))
+        self.assertGreaterEqual(len(pockets), sum(e.operation == "cut" for e in exts))
+        self.assertEqual(len(sketches), len(pads) + len(pockets))
+        for body in model.bodies:
+            self.assertTrue(body.Shape.isValid())
+            self.assertEqual(len(body.Shape.Solids), 1, body.Label)
+
+    def assertMatchesProgram(self, model, prog):
+        """Each part's bodies have the reference part's volume and bounding box."""
+        for part in prog.parts:
+            got, ref = part_shape(model, part.name), reference_part(part)
+            self.assertSameVolume(got.Volume, ref.Volume)
+            b = ref.BoundBox
+            self.assertBox(got.BoundBox, (b.XMin, b.YMin, b.ZMin, b.XMax, b.YMax, b.ZMax))
+
+
+# ----------------------------------------------------------------------------- tests
+
+
+class TreeAndSheets(FreeCADCase):
+    def test_plate_with_hole_is_a_pad_with_cells(self):
+        prog = make_program([("seat", 0, [extrusion(rect(-50, -30, 50, 30), holes=[circle(10, 5, 10)])])])
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        self.assertEqual(model.root.Label, "Img2CAD_chair")
+        self.assertEqual([c.Label for c in model.part_containers], ["seat_0"])
+        self.assertEqual([b.Label for b in model.bodies], ["seat_0_body"])
+        self.assertIsNotNone(self.doc.getObject("seat_0_e0_pad"))
+        self.assertSameVolume(builder.fused_shape(model).Volume, (100 * 60 - math.pi * 100) * 10, 1e-9)
+        sheet = model.sheets["seat_0"]
+        self.assertEqual(sheet.get("seat_0_e0_d1"), 10)
+        self.assertEqual(sheet.get("seat_0_e0_l1_c0_r"), 10)
+        self.assertEqual(sheet.getCellFromAlias("seat_0_e0_ox"), "B2")
+        self.assertTrue(sheet.get("A2").startswith("e0 plane origin x"))
+        self.assertEqual(model.model_sheet.get("scale"), 1)
+
+    def test_hole_radius_cell_changes_volume(self):
+        prog = make_program([("seat", 0, [extrusion(rect(-50, -30, 50, 30), holes=[circle(10, 5, 10)])])])
+        model = self.build(prog)
+        before = builder.fused_shape(model).Volume
+        self.set_cell(model, "seat_0", "seat_0_e0_l1_c0_r", 15)
+        self.assertSameVolume(before - builder.fused_shape(model).Volume, math.pi * (15 ** 2 - 10 ** 2) * 10, 1e-9)
+
+    def test_arcs_both_ways_on_a_tilted_plane(self):
+        # A bar with a convex semicircular end (CCW arc) and a concave notch (CW arc).
+        outer = {"start": [0, 0], "curves": [
+            {"type": "line", "end": [100, 0]},
+            {"type": "arc", "end": [100, 40], "sweep": 180.0},
+            {"type": "line", "end": [60, 40]},
+            {"type": "arc", "end": [40, 40], "sweep": -180.0},
+            {"type": "line", "end": [0, 40]},
+            {"type": "line", "end": [0, 0]}]}
+        prog = make_program([("back", 0, [extrusion(outer, origin=(10, -20, 300), rotation=(30, 45, 60))])])
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        area = 100 * 40 + math.pi * 20 ** 2 / 2 - math.pi * 10 ** 2 / 2
+        self.assertSameVolume(builder.fused_shape(model).Volume, area * 10, 1e-9)
+        self.assertMatchesProgram(model, prog)
+
+    def test_extent_types_of_pads(self):
+        square = rect(0, 0, 10, 10)
+        for extent, (low, high) in ((("one_sided", 6.0), (0, 6)), (("symmetric", 3.0), (-3, 3)),
+                                    (("two_sided", 6.0, 2.0), (-2, 6))):
+            with self.subTest(extent=extent[0]):
+                prog = make_program([("seat", 0, [extrusion(square, origin=(0, 0, 100), extent=extent)])])
+                model = self.build(prog)
+                self.assertBox(model.bodies[0].Shape.BoundBox, (0, 0, 100 + low, 10, 10, 100 + high))
+                # the same extent on a plane facing -x (yaw 0, pitch -90): the span runs along -x
+                prog = make_program([("seat", 1, [extrusion(square, origin=(0, 0, 100), rotation=(0, -90, 0),
+                                                            extent=extent)])])
+                self.assertMatchesProgram(self.build(prog), prog)
+
+    def test_extent_types_of_pockets_cut_along_the_normal(self):
+        # A 40 mm cube; a round pocket sketched on its bottom face (normal +z). The program
+        # spans [0, d] / [-d, d] / [-d2, d] along the normal, so the depth inside the cube is d.
+        for extent in (("one_sided", 3.0), ("symmetric", 3.0), ("two_sided", 3.0, 5.0)):
+            with self.subTest(extent=extent[0]):
+                prog = make_program([("seat", 0, [
+                    extrusion(rect(0, 0, 40, 40), extent=("one_sided", 40.0)),
+                    extrusion(circle(20, 20, 10), extent=extent, operation="cut")])])
+                model = self.build(prog)
+                self.assertBuiltValid(model, prog)
+                self.assertEqual(len([o for o in model.provenance.Generated if o.TypeId == "PartDesign::Pocket"]), 1)
+                self.assertSameVolume(builder.fused_shape(model).Volume, 40 ** 3 - math.pi * 100 * 3, 1e-9)
+
+    def test_disjoint_joins_become_bodies_and_a_cut_reaches_both(self):
+        prog = make_program([("seat", 0, [
+            extrusion(rect(0, 0, 50, 50)),
+            extrusion(rect(100, 0, 150, 50), operation="join"),  # does not touch the first: a second body
+            extrusion(rect(50, 0, 100, 50), operation="join"),  # touches both; goes into the first body
+            extrusion(rect(20, 20, 130, 30), operation="cut", extent=("symmetric", 20.0))])])
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        self.assertEqual([b.Label for b in model.part_bodies["seat_0"]], ["seat_0_body", "seat_0_body_1"])
+        self.assertIsNotNone(self.doc.getObject("seat_0_e3_pocket"))
+        self.assertIsNotNone(self.doc.getObject("seat_0_e3_b1_pocket"))
+        self.assertSameVolume(builder.fused_shape(model).Volume, (150 * 50 - 110 * 10) * 10, 1e-9)
+        # both pockets follow the cut's cells: the slot's far side moves from y=30 to y=40
+        self.set_cell(model, "seat_0", "seat_0_e3_l0_c1_y", 40)
+        self.set_cell(model, "seat_0", "seat_0_e3_l0_c2_y", 40)
+        self.assertSameVolume(builder.fused_shape(model).Volume, (150 * 50 - 110 * 20) * 10, 1e-9)
+
+    def test_colours_are_stable_per_label(self):
+        self.assertEqual(builder.label_color("leg"), builder.label_color("leg"))
+        self.assertGreater(len({builder.label_color(label) for label in ("seat", "leg", "back", "arm")}), 1)
+
+
+class Links(FreeCADCase):
+    def test_leg_length_moves_every_linked_leg_and_a_typed_number_breaks_the_link(self):
+        prog = four_legs()
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        self.assertEqual(model.sheets["leg_3"].getContents("leg_3_e0_ox"), "=-Params_leg_0.leg_0_e0_ox")
+        self.set_cell(model, "leg_0", "leg_0_e0_d1", 420)
+        for k in range(4):
+            self.assertAlmostEqual(model.part_bodies["leg_%d" % k][0].Shape.BoundBox.ZMax, 420, delta=1e-6)
+        self.set_cell(model, "leg_0", "leg_0_e0_ox", -170)  # legs spread out, still mirrored
+        xs = sorted(round(model.part_bodies["leg_%d" % k][0].Shape.BoundBox.Center.x, 6) for k in range(4))
+        self.assertEqual(xs, [-170, -170, 170, 170])
+        self.set_cell(model, "leg_2", "leg_2_e0_d1", 300)  # a number typed into a copy: its own value now
+        self.set_cell(model, "leg_0", "leg_0_e0_d1", 410)
+        heights = [model.part_bodies["leg_%d" % k][0].Shape.BoundBox.ZMax for k in range(4)]
+        self.assertEqual([round(h, 6) for h in heights], [410, 410, 300, 410])
+        self.assertBuiltValid(model, prog)
+
+    def test_turned_copies_follow_the_first_spoke(self):
+        prog = five_spokes()
+        model = self.build(prog)
+        self.assertMatchesProgram(model, prog)
+        self.set_cell(model, "spoke_0", "spoke_0_e0_l0_c0_x", 350)  # lengthen spoke 0's profile
+        self.set_cell(model, "spoke_0", "spoke_0_e0_l0_c1_x", 350)
+        self.set_cell(model, "spoke_0", "spoke_0_e0_yaw", 100)  # and turn it by 10 degrees
+        data = program.to_dict(prog)
+        for k in range(5):
+            curves = "parts[%d].extrusions[0].profile.outer.curves" % (k + 1)
+            parameters.assign(data, curves + "[0].end[0]", 350)
+            parameters.assign(data, curves + "[1].end[0]", 350)
+            parameters.assign(data, "parts[%d].extrusions[0].plane.rotation[0]" % (k + 1), 72 * k - 80)
+        self.assertMatchesProgram(model, program.from_dict(data))
+
+    def test_scale_cell_scales_the_whole_model(self):
+        prog = four_legs()
+        model = self.build(prog)
+        before = builder.fused_shape(model)
+        self.set_cell(model, None, "scale", 2)
+        after = builder.fused_shape(model)
+        b = before.BoundBox
+        self.assertBox(after.BoundBox, tuple(2 * v for v in (b.XMin, b.YMin, b.ZMin, b.XMax, b.YMax, b.ZMax)))
+        self.assertSameVolume(after.Volume, 8 * before.Volume, 1e-9)
+
+
+class Failures(FreeCADCase):
+    def test_a_pocket_that_splits_the_body_names_part_and_extrusion(self):
+        prog = make_program([("seat", 0, [
+            extrusion(rect(0, 0, 100, 20)),
+            extrusion(rect(40, -10, 60, 30), operation="cut", extent=("symmetric", 50.0))])])
+        with self.assertRaises(builder.BuildError) as caught:
+            self.build(prog)
+        self.assertTrue(str(caught.exception).startswith("parts[0] (seat_0).extrusions[1]: Pocket failed"),
+                        str(caught.exception))
+        self.assertEqual(self.doc.Objects, [], "a failed build must leave nothing behind")
+
+    def test_an_invalid_program_is_a_build_error_naming_the_field(self):
+        prog = make_program([("seat", 0, [extrusion(rect(0, 0, 10, 10))])])
+        bad = program.Program(prog.category, (program.Part("seat", 0, (
+            program.Extrusion(prog.parts[0].extrusions[0].plane, prog.parts[0].extrusions[0].profile,
+                              program.Extent("one_sided", -1.0)),)),))
+        with self.assertRaises(builder.BuildError) as caught:
+            self.build(bad)
+        self.assertIn("parts[0].extrusions[0].extent.distance", str(caught.exception))
+        self.assertEqual(self.doc.Objects, [])
+
+
+class Export(FreeCADCase):
+    def test_step_export_is_atomic_and_reads_back(self):
+        import tempfile
+
+        prog = four_legs()
+        model = self.build(prog)
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "legs.step")
+            builder.export_step(model, path)
+            self.assertEqual(os.listdir(d), ["legs.step"])
+            shape = Part.read(path)
+            self.assertSameVolume(sum(s.Volume for s in shape.Solids), builder.fused_shape(model).Volume, 1e-6)
+            with self.assertRaises(Exception):
+                builder.export_step(model, os.path.join(d, "missing", "x.step"))
+            self.assertEqual(os.listdir(d), ["legs.step"])
+
+
+class Examples(FreeCADCase):
+    def build_example(self, name):
+        prog = load_example(name)
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        return prog, model
+
+    def assertObjectMatches(self, model, prog):
+        self.assertSameVolume(builder.fused_shape(model).Volume, reference_object(prog).Volume)
+        self.assertMatchesProgram(model, prog)
+
+    def edited(self, prog, changes):
+        """The program with {path: value} changes, as the cells should make it."""
+        data = program.to_dict(prog)
+        for path, value in changes.items():
+            parameters.assign(data, path, value)
+        return program.from_dict(data)
+
+    def test_chair(self):
+        prog, model = self.build_example("chair")
+        self.assertObjectMatches(model, prog)
+        legs = [i for i, p in enumerate(prog.parts) if p.label == "leg"]
+        length = prog.parts[legs[0]].extrusions[0].extent.distance
+        self.set_cell(model, "leg_0", "leg_0_e0_d1", length + 25)
+        for i in legs:
+            self.assertAlmostEqual(model.part_bodies[prog.parts[i].name][0].Shape.BoundBox.ZMax,
+                                   prog.parts[i].extrusions[0].plane.origin[2] + length + 25, delta=1e-6)
+        self.set_cell(model, "back_0", "back_0_e1_l0_c0_r", 50)
+        changes = {"parts[%d].extrusions[0].extent.distance" % i: length + 25 for i in legs}
+        back = next(i for i, p in enumerate(prog.parts) if p.label == "back")
+        changes["parts[%d].extrusions[1].profile.outer.curves[0].radius" % back] = 50
+        self.assertObjectMatches(model, self.edited(prog, changes))
+
+    def test_office_chair_spokes_follow_spoke_0(self):
+        prog, model = self.build_example("office_chair")
+        self.assertObjectMatches(model, prog)
+        spokes = [i for i, p in enumerate(prog.parts) if p.label == "spoke"]
+        yaw = prog.parts[spokes[0]].extrusions[0].plane.rotation[0]
+        self.set_cell(model, "spoke_0", "spoke_0_e0_yaw", yaw + 5)
+        changes = {"parts[%d].extrusions[0].plane.rotation[0]" % i: prog.parts[i].extrusions[0].plane.rotation[0] + 5
+                   for i in spokes}
+        self.assertMatchesProgram(model, self.edited(prog, changes))
+
+    def test_pedestal_table(self):
+        prog, model = self.build_example("pedestal_table")
+        self.assertObjectMatches(model, prog)
+
+    def test_cabinet_pocket_depth(self):
+        prog, model = self.build_example("cabinet")
+        self.assertObjectMatches(model, prog)
+        door = next(i for i, p in enumerate(prog.parts) if p.label == "door")
+        cut = next(j for j, e in enumerate(prog.parts[door].extrusions) if e.operation == "cut")
+        recess = prog.parts[door].extrusions[cut]
+        area = sum((1 if k == 0 else -1) * abs(planar.signed_area(loop_points(loop)))
+                   for k, loop in enumerate(recess.profile.loops))
+        # The recess is sketched inside the door and cut towards its front face: moving the
+        # sketch 2 mm further back (against the normal) makes it 2 mm deeper.
+        normal = recess.plane.normal
+        origin = [o - 2 * n for o, n in zip(recess.plane.origin, normal)]
+        before = builder.fused_shape(model).Volume
+        for axis, key in enumerate(("ox", "oy", "oz")):
+            self.set_cell(model, "door_0", "door_0_e%d_%s" % (cut, key), origin[axis])
+        self.assertSameVolume(before - builder.fused_shape(model).Volume, area * 2)
+        self.set_cell(model, "door_0", "door_0_e%d_d1" % cut, recess.extent.distance + 2)
+        changes = {"parts[%d].extrusions[%d].plane.origin[%d]" % (door, cut, axis): origin[axis] for axis in range(3)}
+        changes["parts[%d].extrusions[%d].extent.distance" % (door, cut)] = recess.extent.distance + 2
+        self.assertObjectMatches(model, self.edited(prog, changes))
+
+if __name__ == "__main__":
+    unittest.main()

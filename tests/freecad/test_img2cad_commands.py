@@ -1,0 +1,221 @@
+"""The workbench's add-on files and the logic behind its commands, under freecadcmd.
+
+Run by `freecadcmd -t freecad_img2cad.selftest` (scripts/test.sh), with this checkout linked
+as Mod/Img2CAD in FREECAD_USER_HOME, so Init.py has run.
+"""
+
+import glob
+import json
+import os
+import shutil
+import tempfile
+import unittest
+
+import FreeCAD
+import Part
+
+import freecad_img2cad
+from freecad_img2cad import batch, builder, commands, importer, program
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(freecad_img2cad.__file__)))
+EXAMPLES = sorted(glob.glob(os.path.join(REPO, "examples", "*" + program.SUFFIX)))
+CHAIR = os.path.join(REPO, "examples", "chair" + program.SUFFIX)
+
+
+def feature_counts(doc):
+    types = [o.TypeId for o in doc.Objects]
+    return types.count("PartDesign::Pad"), types.count("PartDesign::Pocket")
+
+
+def expected_counts(prog):
+    ops = [e.operation for p in prog.parts for e in p.extrusions]
+    return len(ops) - ops.count("cut"), ops.count("cut")
+
+
+def write_json(directory, name, data):
+    path = os.path.join(directory, name)
+    with open(path, "w", encoding="utf-8") as f:
+        json.dump(data, f)
+    return path
+
+
+def split_by_cut():
+    """A valid program PartDesign cannot build: the cut slices the only slab in two."""
+    prog = program.load(CHAIR)
+    data = program.to_dict(prog)
+    square = {"start": [-300.0, -300.0], "curves": [{"type": "line", "end": e} for e in
+                                                       ([300.0, -300.0], [300.0, 300.0], [-300.0, 300.0], [-300.0, -300.0])]}
+    slot = {"start": [-10.0, -400.0], "curves": [{"type": "line", "end": e} for e in
+                                                    ([10.0, -400.0], [10.0, 400.0], [-10.0, 400.0], [-10.0, -400.0])]}
+    seat = data["parts"][0]
+    seat["extrusions"] = [
+        {"plane": {"origin": [0.0, 0.0, 430.0], "rotation": [0.0, 0.0, 0.0]}, "profile": {"outer": square},
+         "extent": {"type": "one_sided", "distance": 30.0}, "operation": "new"},
+        {"plane": {"origin": [0.0, 0.0, 420.0], "rotation": [0.0, 0.0, 0.0]}, "profile": {"outer": slot},
+         "extent": {"type": "one_sided", "distance": 50.0}, "operation": "cut"},
+    ]
+    data["parts"] = [seat]
+    return data
+
+
+def assert_close_trees(case, a, b, where="program"):
+    """Equal JSON trees, numbers equal to 1e-6 mm/deg (spreadsheets hold decimal text)."""
+    if isinstance(a, dict):
+        case.assertEqual(sorted(a), sorted(b), where)
+        for k in a:
+            assert_close_trees(case, a[k], b[k], "%s.%s" % (where, k))
+    elif isinstance(a, list):
+        case.assertEqual(len(a), len(b), where)
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_close_trees(case, x, y, "%s[%d]" % (where, i))
+    elif isinstance(a, float) or isinstance(b, float):
+        case.assertAlmostEqual(a, b, delta=1e-6, msg=where)
+    else:
+        case.assertEqual(a, b, where)
+
+
+class AddonFilesTest(unittest.TestCase):
+    def test_package_xml_parses_and_names_existing_icons(self):
+        meta = FreeCAD.Metadata(os.path.join(REPO, "package.xml"))
+        self.assertEqual(meta.Name, "Img2CAD")
+        self.assertTrue(os.path.isfile(os.path.join(REPO, meta.Icon)), meta.Icon)
+        (workbench,) = meta.Content["workbench"]
+        self.assertEqual(workbench.Classname, "Img2CADWorkbench")
+        self.assertEqual(workbench.Subdirectory, "./")
+        self.assertTrue(workbench.supportsCurrentFreeCAD(), "freecadmin %s" % workbench.FreeCADMin)
+        self.assertTrue(os.path.isfile(os.path.join(REPO, workbench.Subdirectory, workbench.Icon)), workbench.Icon)
+
+    def test_every_command_icon_exists(self):
+        self.assertEqual(sorted(commands.COMMANDS),
+                         ["Img2CAD_ExportProgram", "Img2CAD_ExportStep", "Img2CAD_ImportProgram"])
+        for name, command in commands.COMMANDS.items():
+            self.assertTrue(os.path.isfile(command.GetResources()["Pixmap"]), name)
+
+    def test_init_registers_file_type_and_self_test(self):
+        self.assertEqual(FreeCAD.getImportType("img2cad.json"), "freecad_img2cad.importer")
+        self.assertEqual(FreeCAD.getExportType("img2cad.json"), "freecad_img2cad.importer")
+        self.assertIn("freecad_img2cad.selftest", FreeCAD.__unit_test__)
+
+
+class DocumentTest(unittest.TestCase):
+    """Each test gets a fresh document that records undo, as in the GUI, and a scratch folder."""
+
+    def setUp(self):
+        self.doc = FreeCAD.newDocument("img2cad_test")
+        self.doc.UndoMode = 1
+        self.tmp = tempfile.mkdtemp(prefix="img2cad-test-")
+
+    def tearDown(self):
+        FreeCAD.closeDocument(self.doc.Name)
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+class ImportProgramTest(DocumentTest):
+    def test_every_example_builds_in_one_undo_step(self):
+        self.assertEqual(len(EXAMPLES), 4, EXAMPLES)
+        for path in EXAMPLES:
+            with self.subTest(example=os.path.basename(path)):
+                model = commands.import_program(self.doc, path)
+                self.assertEqual(self.doc.UndoNames, [commands.IMPORT_TRANSACTION])
+                self.assertEqual(feature_counts(self.doc), expected_counts(program.load(path)))
+                invalid = [o.Name for o in self.doc.Objects if "Invalid" in o.State]
+                self.assertEqual(invalid, [])
+                self.assertTrue(builder.fused_shape(model).isValid())
+                self.doc.undo()
+                self.assertEqual([o.Name for o in self.doc.Objects], [])
+                self.doc.clearUndos()
+
+    def test_malformed_program_names_file_and_field_and_changes_nothing(self):
+        data = program.to_dict(program.load(CHAIR))
+        data["parts"][2]["extrusions"][0]["extent"]["distance"] = -5
+        path = write_json(self.tmp, "bad.img2cad.json", data)
+        with self.assertRaises(program.ProgramError) as caught:
+            commands.import_program(self.doc, path)
+        self.assertIn(path, str(caught.exception))
+        self.assertIn("parts[2].extrusions[0].extent.distance", str(caught.exception))
+        self.assertEqual((self.doc.Objects, self.doc.UndoCount), ([], 0))
+
+    def test_failed_build_leaves_document_unchanged_with_or_without_undo(self):
+        path = write_json(self.tmp, "split.img2cad.json", split_by_cut())
+        commands.import_program(self.doc, CHAIR)
+        before = sorted(o.Name for o in self.doc.Objects)
+        for undo_mode in (1, 0):  # 0: freecadcmd's default, where aborting removes nothing
+            self.doc.UndoMode = undo_mode
+            with self.subTest(undo_mode=undo_mode), self.assertRaises(builder.BuildError) as caught:
+                commands.import_program(self.doc, path)
+            self.assertIn("seat_0", str(caught.exception))
+            self.assertEqual(sorted(o.Name for o in self.doc.Objects), before)
+        self.doc.UndoMode = 1
+        self.assertEqual(self.doc.UndoNames, [commands.IMPORT_TRANSACTION])
+
+
+class ExportTest(DocumentTest):
+    def test_export_program_round_trip(self):
+        commands.import_program(self.doc, CHAIR)
+        out = os.path.join(self.tmp, "again" + program.SUFFIX)
+        commands.export_program(self.doc, out)
+        assert_close_trees(self, program.to_dict(program.load(out)), program.to_dict(program.load(CHAIR)))
+        self.assertEqual(os.listdir(self.tmp), [os.path.basename(out)])  # no temporary left
+
+    def test_export_step_reads_back_with_same_volume(self):
+        model = commands.import_program(self.doc, CHAIR)
+        out = os.path.join(self.tmp, "chair.step")
+        commands.export_step(self.doc, out)
+        shape = Part.read(out)
+        fused = builder.fused_shape(model)
+        self.assertAlmostEqual(shape.Volume, fused.Volume, delta=1e-6 * fused.Volume)
+        self.assertEqual(len(shape.Solids), len(model.bodies))
+        self.assertAlmostEqual(shape.BoundBox.ZMax, fused.BoundBox.ZMax, delta=1e-3)
+
+    def test_file_menu_importer_opens_and_exports(self):
+        doc = importer.open(CHAIR)
+        try:
+            self.assertEqual(doc.Label, "chair")
+            self.assertEqual(feature_counts(doc), expected_counts(program.load(CHAIR)))
+            out = os.path.join(self.tmp, "from_menu")
+            importer.export([doc.Objects[0]], out)
+            self.assertEqual(program.load(out + program.SUFFIX).category, "chair")
+        finally:
+            FreeCAD.closeDocument(doc.Name)
+
+
+class BatchTest(unittest.TestCase):
+    def test_same_output_name_is_refused_for_the_second_program(self):
+        tmp = tempfile.mkdtemp(prefix="img2cad-test-")
+        try:
+            twin = os.path.join(tmp, "twin")
+            os.mkdir(twin)
+            shutil.copy(CHAIR, twin)
+            result = os.path.join(tmp, "results.jsonl")
+            out = os.path.join(tmp, "out")
+            code = batch.run([CHAIR, os.path.join(twin, "chair" + program.SUFFIX), "--out", out, "--result", result])
+            with open(result, encoding="utf-8") as f:
+                first, second = [json.loads(line) for line in f]
+            self.assertEqual(code, 1)
+            self.assertTrue(first["ok"], first)
+            self.assertIn("same output name 'chair'", second["error"])
+            self.assertEqual(sorted(os.listdir(out)), ["chair.FCStd", "chair.step"])
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+    def test_bad_arguments_give_exit_code_2(self):
+        self.assertEqual(batch.run(["--out"]), 2)
+        self.assertEqual(batch.run([CHAIR]), 2)
+
+    def test_environment_arguments_as_json_or_shell_words(self):
+        old = os.environ.get(batch.ARGS_VARIABLE)
+        try:
+            os.environ[batch.ARGS_VARIABLE] = json.dumps(["a b.img2cad.json", "--out", "D"])
+            self.assertEqual(batch.args_from_environment(), ["a b.img2cad.json", "--out", "D"])
+            os.environ[batch.ARGS_VARIABLE] = "'a b.img2cad.json' --out D"
+            self.assertEqual(batch.args_from_environment(), ["a b.img2cad.json", "--out", "D"])
+            os.environ[batch.ARGS_VARIABLE] = "[1, 2]"
+            self.assertRaises(batch.UsageError, batch.args_from_environment)
+        finally:
+            os.environ.pop(batch.ARGS_VARIABLE, None)
+            if old is not None:
+                os.environ[batch.ARGS_VARIABLE] = old
+
+
+if __name__ == "__main__":
+    unittest.main()
