@@ -276,7 +276,7 @@ def _extrusions(key, rows, factor):
     """A part's rows as Extrusions: (SOL curves...)+ Ext, repeated; EOS ends the list."""
     if len(rows) == 0:
         raise ProgramError(_where(key), "has no rows")
-    extrusions, loops, loop, loop_row = [], [], None, None
+    extrusions, loops, loop, loop_row, first_loop_row = [], [], None, None, None
     for i, row in enumerate(rows):
         command, a = _check_row(key, i, row)
         if command == EOS:
@@ -288,6 +288,7 @@ def _extrusions(key, rows, factor):
             raise ProgramError(_where(key, loop_row), "SOL starts a loop with no curves")
         if command == SOL:
             loop, loop_row = [], i
+            first_loop_row = i if not loops else first_loop_row
             loops.append(loop)
         elif command == EXT:
             if not loops:
@@ -301,7 +302,7 @@ def _extrusions(key, rows, factor):
                 raise ProgramError(_where(key, i), "a circle must be the only curve of its loop")
             loop.append(_curve(key, i, command, a, factor))
     if loops:
-        raise ProgramError(_where(key, loop_row), "the loops from here on have no Ext row")
+        raise ProgramError(_where(key, first_loop_row), "the loops from here on have no Ext row")
     if not extrusions:
         raise ProgramError(_where(key), "has no Ext row")
     return tuple(extrusions)

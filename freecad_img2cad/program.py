@@ -14,11 +14,10 @@ import dataclasses
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from typing import Optional, Union
 
-from . import frames, planar
+from . import files, frames, planar
 
 FORMAT = "img2cad-program"
 VERSION = 1
@@ -586,17 +585,7 @@ def dumps(prog):
 def save(prog, path):
     """Validate, then write atomically: the file is either complete or untouched."""
     validate(prog)
-    text = dumps(prog)
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".img2cad-", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    files.write_text(path, dumps(prog))
 
 
 def _symmetry_dict(s):

@@ -83,7 +83,7 @@ def test_examples_become_fcstd_and_step_files(tmp_path):
         r = report[stem]
         assert (r["pads"], r["pockets"]) == expected_features(path), stem
         assert r["invalid"] == [] and r["valid_bodies"], (stem, r)
-        assert r["step_volume"] == pytest.approx(r["volume"], rel=1e-6), stem
+        assert r["step_volume"] == pytest.approx(r["volume"], rel=1e-5), stem  # STEP keeps ~7 digits
         assert r["scaled_volume"] == pytest.approx(1.331 * r["volume"], rel=1e-6), stem
 
 

@@ -85,7 +85,7 @@ def parser():
     di = dsub.add_parser("import", help="cad.h5 -> DIR/<name>.img2cad.json")
     di.add_argument("h5", nargs="+", metavar="CAD_H5")
     di.add_argument("--category", required=True, choices=("chair", "table", "storagefurniture"))
-    di.add_argument("--size", type=float, default=None, metavar="MM", help="real size of the largest side (default: per category)")
+    di.add_argument("--size", type=float, default=None, metavar="MM", help="real size of the largest side (default: the size recorded by img2cad export, else per category)")
     di.add_argument("--out", required=True, metavar="DIR")
     de = dsub.add_parser("export", help="program -> DIR/<stem>/cad.h5")
     de.add_argument("programs", nargs="+", metavar="PROGRAM")

@@ -8,6 +8,8 @@ import glob
 import json
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 import unittest
 
@@ -92,8 +94,8 @@ class AddonFilesTest(unittest.TestCase):
             self.assertTrue(os.path.isfile(command.GetResources()["Pixmap"]), name)
 
     def test_init_registers_file_type_and_self_test(self):
-        self.assertEqual(FreeCAD.getImportType("img2cad.json"), "freecad_img2cad.importer")
-        self.assertEqual(FreeCAD.getExportType("img2cad.json"), "freecad_img2cad.importer")
+        self.assertEqual(FreeCAD.getImportType("img2cad.json"), ["freecad_img2cad.importer"])
+        self.assertEqual(FreeCAD.getExportType("img2cad.json"), ["freecad_img2cad.importer"])
         self.assertIn("freecad_img2cad.selftest", FreeCAD.__unit_test__)
 
 
@@ -136,17 +138,46 @@ class ImportProgramTest(DocumentTest):
         self.assertEqual((self.doc.Objects, self.doc.UndoCount), ([], 0))
 
     def test_failed_build_leaves_document_unchanged_with_or_without_undo(self):
-        path = write_json(self.tmp, "split.img2cad.json", split_by_cut())
-        commands.import_program(self.doc, CHAIR)
-        before = sorted(o.Name for o in self.doc.Objects)
-        for undo_mode in (1, 0):  # 0: freecadcmd's default, where aborting removes nothing
-            self.doc.UndoMode = undo_mode
-            with self.subTest(undo_mode=undo_mode), self.assertRaises(builder.BuildError) as caught:
-                commands.import_program(self.doc, path)
-            self.assertIn("seat_0", str(caught.exception))
-            self.assertEqual(sorted(o.Name for o in self.doc.Objects), before)
-        self.doc.UndoMode = 1
-        self.assertEqual(self.doc.UndoNames, [commands.IMPORT_TRANSACTION])
+        # In a child freecadcmd: a crash there (FreeCAD 0.20 segfaults when aborting a
+        # transaction that deleted spreadsheets) fails this test instead of the whole run.
+        report = os.path.join(self.tmp, "report.json")
+        code = "import sys; sys.path.insert(0, %r); import %s as t; t.failed_build_child(%r)" % (
+            os.path.dirname(os.path.abspath(__file__)), __name__, report)
+        child = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
+        self.assertTrue(os.path.exists(report), "FreeCAD died (exit code %d) after a failed import"
+                        % child.returncode)
+        with open(report, encoding="utf-8") as f:
+            outcomes = json.load(f)
+        for undo_mode, outcome in outcomes:
+            with self.subTest(undo_mode=undo_mode):
+                self.assertIn("seat_0", outcome["error"])
+                self.assertEqual(outcome["after"], outcome["before"])
+        self.assertEqual([o["before"]["undo_names"] for _, o in outcomes], [[commands.IMPORT_TRANSACTION], []])
+
+
+def failed_build_child(report):
+    """Import the chair, then a program that fails to build, with undo recorded (GUI) and not
+    (freecadcmd's default); write what the document looked like afterwards and exit."""
+    tmp = os.path.dirname(report)
+    path = write_json(tmp, "split.img2cad.json", split_by_cut())
+    outcomes = []
+    for undo_mode in (1, 0):
+        doc = FreeCAD.newDocument("failed_build")
+        doc.UndoMode = undo_mode
+        commands.import_program(doc, CHAIR)
+        before = {"objects": sorted(o.Name for o in doc.Objects), "undo_names": doc.UndoNames}
+        try:
+            commands.import_program(doc, path)
+            error = ""
+        except builder.BuildError as e:
+            error = str(e)
+        after = {"objects": sorted(o.Name for o in doc.Objects), "undo_names": doc.UndoNames}
+        outcomes.append((undo_mode, {"error": error, "before": before, "after": after}))
+        FreeCAD.closeDocument(doc.Name)
+    with open(report, "w", encoding="utf-8") as f:
+        json.dump(outcomes, f)
+    sys.stdout.flush()
+    os._exit(0)
 
 
 class ExportTest(DocumentTest):
@@ -162,10 +193,12 @@ class ExportTest(DocumentTest):
         out = os.path.join(self.tmp, "chair.step")
         commands.export_step(self.doc, out)
         shape = Part.read(out)
+        self.assertEqual(len(shape.Solids), len(model.bodies))  # one solid per body, overlaps kept
+        volume = sum(b.Shape.Volume for b in model.bodies)
+        self.assertAlmostEqual(shape.Volume, volume, delta=1e-5 * volume)  # STEP keeps ~7 digits
         fused = builder.fused_shape(model)
-        self.assertAlmostEqual(shape.Volume, fused.Volume, delta=1e-6 * fused.Volume)
-        self.assertEqual(len(shape.Solids), len(model.bodies))
-        self.assertAlmostEqual(shape.BoundBox.ZMax, fused.BoundBox.ZMax, delta=1e-3)
+        for corner in ("XMin", "YMin", "ZMin", "XMax", "YMax", "ZMax"):
+            self.assertAlmostEqual(getattr(shape.BoundBox, corner), getattr(fused.BoundBox, corner), delta=1e-3)
 
     def test_file_menu_importer_opens_and_exports(self):
         doc = importer.open(CHAIR)

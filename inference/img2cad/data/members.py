@@ -10,6 +10,7 @@ from . import sketch as sk
 OVERLAP = 4.0
 LEG_KINDS = ("square", "round", "rounded", "tapered", "turned")
 HANDLE_KINDS = ("knob", "bar", "bow")
+PULLS = ("handle", "slot", "recess")
 
 
 def leg(kind, x, y, z0, z1, size):
@@ -63,8 +64,8 @@ def stretchers(d, a, xf, xb, yf, yb, z, s, kinds=("none", "h", "box", "sides", "
         return
     rnd, size = d.chance(0.5), min(s * 0.6, d.mm(14, 24))
     up = z + size / 2  # cross rails sit half a rail higher, still overlapping the side rails
-    if kind == "x":
-        runs = [((-xf, yf, z), (xb, yb, z)), ((xf, yf, up), (-xb, yb, up))]
+    if kind == "x":  # both diagonals at one height: they cross, and the pair stays mirror symmetric
+        runs = [((-xf, yf, z), (xb, yb, z)), ((xf, yf, z), (-xb, yb, z))]
     else:
         runs = [((side * xf, yf, z), (side * xb, yb, z)) for side in (-1, 1)]
     if kind == "h":
@@ -96,3 +97,27 @@ def handle(kind, x, y_face, z, length, vertical=False):
             return (sk.ext(sk.outward(x, y_in - reach, z, vertical=True), loop, sk.sym(t / 2)),)
         return (sk.ext(sk.outward(x, y_in - reach, z - t / 2), loop, sk.one(t)),)
     raise ValueError("unknown handle kind %r" % kind)
+
+
+def drawer_stack(a, n, pull, kind, x0, x1, y_face, z0, z1):
+    """n drawer fronts stacked between z0 and z1 on a carcass front at y = y_face, each with a
+    handle of `kind` (pull "handle"), a cut finger slot ("slot") or a recessed panel and a handle ("recess")."""
+    gap = 4.0
+    height = (z1 - z0 - gap * (n - 1)) / n
+    ft = 20.0
+    xc, width = (x0 + x1) / 2, x1 - x0
+    for i in range(n):
+        zb = z0 + i * (height + gap)
+        zc = zb + height / 2
+        front_y = y_face - ft + OVERLAP
+        box = sk.box(x0, x1, front_y, y_face + OVERLAP, zb, zb + height)
+        if pull == "slot":  # a finger slot routed through the top of the front
+            cut = sk.ext(sk.frontal(0, y_face + OVERLAP + 1, 0), sk.slot(min(140.0, width * 0.5), 22, xc, zb + height - 25), sk.one(ft + 2), "cut")
+            a.add("drawer_front", box, cut)
+        elif pull == "recess":  # a recessed panel, and a handle
+            cut = sk.ext(sk.frontal(0, front_y + 4, 0), sk.rect(width - 50, height - 50, xc, zc), sk.one(5), "cut")
+            a.add("drawer_front", box, cut)
+            a.add("handle", *handle(kind, xc, front_y + 4, zc, min(120.0, width * 0.4)))
+        else:
+            a.add("drawer_front", box)
+            a.add("handle", *handle(kind, xc, front_y, zc, min(120.0, width * 0.4)))

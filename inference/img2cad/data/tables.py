@@ -107,13 +107,13 @@ def _legged(d, style, shape, w, depth, h, t):
             a.add("leg", *mb.leg(kind, x, y, 0.0, zt + OV, s))
     symmetry = rotational(4) if round_top else MIRROR_X
     if round_top and d.chance(0.6):  # a ring apron under a round top keeps the 4-fold symmetry
-        r_ring, ring_t, ring_h = math.hypot(rx, ry), d.mm(18, 25), d.mm(60, 100)
+        r_ring, ring_t, ring_h = math.hypot(rx, ry), s * 0.6, d.mm(60, 100)  # never tangent to a leg
         a.add("apron", sk.ext(sk.horizontal(0, 0, zt - ring_h), sk.circle(r_ring + ring_t / 2), sk.one(ring_h + OV),
                               holes=(sk.circle(r_ring - ring_t / 2),)))
     elif not round_top and d.chance(0.75):
         apron_bottom, ta = mb.rails(d, a, "apron", rx, rx, -ry, ry, zt)
         if d.chance(0.3):
-            symmetry = _apron_drawers(d, a, rx, ry, ta, apron_bottom, zt)
+            _apron_drawers(d, a, rx, ry, ta, apron_bottom, zt)
     z_low = d.mm(100, 250) if style != "coffee" else d.mm(60, 150)
     if d.chance(0.4):
         thick = d.mm(16, 25)
@@ -124,13 +124,17 @@ def _legged(d, style, shape, w, depth, h, t):
         for x in xs:
             a.add("stretcher", mb.rail((x, -ry, z_low), (x, ry, z_low), size, size))
         a.add("stretcher", mb.rail((-rx, 0, z_low + size / 2), (rx, 0, z_low + size / 2), size, size))
-    else:
-        mb.stretchers(d, a, rx, rx, -ry, ry, z_low, s, ("none", "h", "box", "x") if not round_top else ("none", "x"))
+    elif round_top and d.chance(0.5):  # a ring stretcher through the four legs
+        r_ring, rw = math.hypot(rx, ry), s + 10
+        a.add("stretcher", sk.ext(sk.horizontal(0, 0, z_low), sk.circle(r_ring + rw / 2), sk.one(d.mm(15, 25)),
+                                  holes=(sk.circle(r_ring - rw / 2),)))
+    elif not round_top:
+        mb.stretchers(d, a, rx, rx, -ry, ry, z_low, s, ("none", "h", "box", "x"))
     return a.program(symmetry, style)
 
 
 def _apron_drawers(d, a, rx, ry, ta, bottom, zt):
-    """One centred drawer, or two side by side, set in the front apron; returns the symmetry."""
+    """One centred drawer, or two side by side, set in the front apron."""
     n = d.pick((1, 2, 2))
     kind = d.pick(mb.HANDLE_KINDS)
     y_face = -ry - ta / 2 - 3
@@ -140,7 +144,6 @@ def _apron_drawers(d, a, rx, ry, ta, bottom, zt):
         x = 0.0 if n == 1 else (i - 0.5) * (width + 10)
         a.add("drawer_front", sk.box(x - width / 2, x + width / 2, y_face, -ry - ta / 2 + OV, bottom + 5, zt - 5))
         a.add("handle", *mb.handle(kind, x, y_face, (bottom + zt) / 2, min(120.0, width * 0.4)))
-    return MIRROR_X
 
 
 def _tripod(d, a, diameter, zt, s, kind):
@@ -149,7 +152,7 @@ def _tripod(d, a, diameter, zt, s, kind):
         yaw = math.radians(90.0 + 120.0 * k)
         a.add("leg", *mb.leg(kind, r * math.cos(yaw), r * math.sin(yaw), 0.0, zt + OV, s))
     if d.chance(0.5):
-        a.add("shelf", sk.ext(sk.horizontal(0, 0, d.mm(120, 250)), sk.circle(r + s / 2), sk.one(d.mm(15, 22))))
+        a.add("shelf", sk.ext(sk.horizontal(0, 0, d.mm(120, 250)), sk.circle(r + s / 4), sk.one(d.mm(15, 22))))
     return a.program(rotational(3), "side")
 
 
@@ -194,14 +197,14 @@ def desk(d):
     double = w > 1300 and d.chance(0.4)
     plinth = d.mm(0, 80)
     n = d.randint(2, 4)
-    pull = d.pick(("handle", "slot", "recess"))
+    pull = d.pick(mb.PULLS)
     kind = d.pick(mb.HANDLE_KINDS)
     sides = (-1, 1) if double else (d.pick((-1, 1)),)
     y_front = -depth / 2 + d.mm(10, 40)
     for sd in sides:
         x0, x1 = sorted((sd * (w / 2 - 20), sd * (w / 2 - 20 - pw)))
         a.add("pedestal", sk.box(x0, x1, y_front, depth / 2 - 20, plinth, zt + OV))
-        _drawer_stack(d, a, n, pull, kind, x0 + 3, x1 - 3, y_front, plinth + 3, zt - 3)
+        mb.drawer_stack(a, n, pull, kind, x0 + 3, x1 - 3, y_front, plinth + 3, zt - 3)
     if not double:
         s, leg_kind = d.mm(40, 70), d.pick(mb.LEG_KINDS)
         x = -sides[0] * (w / 2 - 30 - s / 2)
@@ -210,34 +213,13 @@ def desk(d):
                 a.add("leg", *mb.leg(leg_kind, x, y, 0.0, zt + OV, s))
         else:
             a.add("leg", sk.ext(sk.lateral(x, 0, 0), sk.rect(depth - 60, zt + OV, 0.0, (zt + OV) / 2), sk.sym(d.mm(20, 35))))
-    xa = w / 2 - 20 - (pw if double else 0) - 10
-    xb = w / 2 - 20 - pw + 10
-    left, right = (-xa, xb) if double or sides[0] > 0 else (-xb, xa)
+    xa, xb = w / 2 - 30, w / 2 - 20 - pw + 10  # the legs' outer face; 10 mm into a pedestal
+    if double:
+        left, right = -xb, xb
+    else:
+        left, right = (-xa, xb) if sides[0] > 0 else (-xb, xa)
     a.add("apron", sk.box(left, right, depth / 2 - 60, depth / 2 - 40, zt - d.mm(250, 400), zt + OV))
     return a.program(MIRROR_X if double else NO_SYMMETRY, "desk")
-
-
-def _drawer_stack(d, a, n, pull, kind, x0, x1, y_face, z0, z1):
-    """n drawer fronts stacked on a carcass front at y_face, with handles or cut pulls."""
-    gap = 4.0
-    height = (z1 - z0 - gap * (n - 1)) / n
-    ft = 20.0
-    xc, width = (x0 + x1) / 2, x1 - x0
-    for i in range(n):
-        zb = z0 + i * (height + gap)
-        zc = zb + height / 2
-        front_y = y_face - ft + OV
-        box = sk.box(x0, x1, front_y, y_face + OV, zb, zb + height)
-        if pull == "slot":  # a finger slot routed through the top of the front
-            cut = sk.ext(sk.frontal(0, y_face + OV + 1, 0), sk.slot(min(140.0, width * 0.5), 22, xc, zb + height - 25), sk.one(ft + 2), "cut")
-            a.add("drawer_front", box, cut)
-        elif pull == "recess":  # a recessed panel, and a handle
-            cut = sk.ext(sk.frontal(0, front_y + 4, 0), sk.rect(width - 50, height - 50, xc, zc), sk.one(5), "cut")
-            a.add("drawer_front", box, cut)
-            a.add("handle", *mb.handle(kind, xc, front_y + 4, zc, min(120.0, width * 0.4)))
-        else:
-            a.add("drawer_front", box)
-            a.add("handle", *mb.handle(kind, xc, front_y, zc, min(120.0, width * 0.4)))
 
 
 # ----------------------------------------------------------------------------- trestle and pedestal tables
@@ -295,29 +277,37 @@ def pedestal(d):
     foot = sk.polygon([(0, 0), (reach, 0), (reach, fh * 0.4), (col_r, fh), (0, fh)])
     base_r, base_t = d.mm(min(200, depth * 0.25), min(350, depth * 0.42)), d.mm(20, 45)
     xs = (-(w / 2 - reach - 80), w / 2 - reach - 80) if double else (0.0,)
+    if double:
+        yaws = (-90.0, 90.0)
+    else:
+        yaws = (45.0, 135.0, 225.0, 315.0) if n == 4 else (90.0, 210.0, 330.0)
+    fw = d.mm(20, 35)
+    col = sk.rect(2 * col_r, 2 * col_r) if square_col else sk.circle(col_r)
+    turned = not square_col and d.chance(0.4)  # a thicker lower half, as on turned pedestals
     for x in xs:
-        col = sk.rect(2 * col_r, 2 * col_r) if square_col else sk.circle(col_r)
         column = [sk.post(x, 0, 0, zt + OV, col)]
-        if not square_col and d.chance(0.4):  # a thicker lower half, as on turned pedestals
+        if turned:
             column.append(sk.post(x, 0, 0, zt * 0.4, sk.circle(col_r * 1.4), op="join"))
         a.add("pedestal", *column)
         if base == "disc":
             plate = sk.rect(2 * base_r, 2 * base_r) if square_col else sk.circle(base_r)
             a.add("base", sk.ext(sk.horizontal(x, 0, 0), plate, sk.one(base_t)))
         else:
-            yaws = (-90.0, 90.0) if double else [45.0 + 360.0 / n * k if n == 4 else 90.0 + 120.0 * k for k in range(n)]
             for yaw in yaws:
-                a.add("foot", sk.ext(sk.radial(yaw, x, 0, 0), foot, sk.sym(d.mm(20, 35) if False else 28.0)))
+                a.add("foot", sk.ext(sk.radial(yaw, x, 0, 0), foot, sk.sym(fw / 2)))
     if double:
         a.add("stretcher", mb.rail((xs[0], 0, zt * 0.35), (xs[1], 0, zt * 0.35), d.mm(40, 80), d.mm(30, 50)))
-        return a.program(MIRROR_X, "pedestal")
-    if shape in ("oval", "racetrack") or (shape != "round" and base == "feet" and n == 3):
-        return a.program(MIRROR_X, "pedestal")
-    if shape == "round" and base == "disc" and not square_col:
-        return a.program(rotational(AXISYMMETRIC_ORDER), "pedestal")
-    if shape == "round":
-        return a.program(rotational(n if base == "feet" else 4), "pedestal")
-    return a.program(rotational(4) if base == "disc" or n == 4 else MIRROR_X, "pedestal")
+    return a.program(_pedestal_symmetry(shape, double, base, n, square_col), "pedestal")
+
+
+def _pedestal_symmetry(shape, double, base, n, square_col):
+    if double or shape in ("oval", "racetrack"):
+        return MIRROR_X
+    if base == "feet":
+        return rotational(n) if shape == "round" or n == 4 else MIRROR_X
+    if shape == "round" and not square_col:
+        return rotational(AXISYMMETRIC_ORDER)
+    return rotational(4)  # a square top or column over a square or round plate
 
 
 STYLES = {
