@@ -1,8 +1,6 @@
 # Img2CAD workbench registration. FreeCAD runs this file with exec: no __file__, FreeCAD and
-# FreeCADGui already in the namespace, and names defined here are gone by the time the
-# methods run, so every method imports what it needs.
-
-import freecad_img2cad.resources
+# FreeCADGui already in the namespace, and names defined at the top of this file are not
+# visible inside the class, so the class body and every method import what they need.
 
 
 class Img2CADWorkbench(Workbench):
@@ -10,7 +8,9 @@ class Img2CADWorkbench(Workbench):
 
     MenuText = "Img2CAD"
     ToolTip = "Build editable parametric furniture models from Img2CAD programs"
-    Icon = freecad_img2cad.resources.icon("img2cad")
+    from freecad_img2cad.resources import icon as _icon
+    Icon = _icon("img2cad")
+    del _icon
 
     def Initialize(self):
         import FreeCADGui

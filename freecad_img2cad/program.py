@@ -264,7 +264,7 @@ def _reject_constant(name):
 def from_dict(data):
     """Build and validate a Program from decoded JSON."""
     prog = _Reader().program(data)
-    validate(prog)
+    _check_geometry(prog)
     return prog
 
 
@@ -486,9 +486,12 @@ def _join(path, key):
 
 
 def validate(prog):
-    """Geometric and structural checks on a Program; raises ProgramError."""
-    if prog.category not in CATEGORIES:
-        raise ProgramError("category", "unknown category %r" % (prog.category,))
+    """Every check of the JSON reader plus the geometric ones, for programs built in code."""
+    _Reader().program(to_dict(prog))
+    _check_geometry(prog)
+
+
+def _check_geometry(prog):
     seen = {}
     for i, part in enumerate(prog.parts):
         path = "parts[%d]" % i

@@ -53,11 +53,12 @@ def fcstd(*args, env=None):
 
 
 def inspect(tmp_path, files):
-    script, out = tmp_path / "inspect.py", tmp_path / "inspect.json"
+    script, out = tmp_path / "reopen_fcstd.py", tmp_path / "reopen_fcstd.json"
     script.write_text(INSPECT)
     env = dict(os.environ, INSPECT_FILES=json.dumps(files), INSPECT_OUT=str(out),
                FREECAD_USER_HOME=str(tmp_path / "fchome"))
-    subprocess.run([FREECADCMD, str(script)], capture_output=True, timeout=300, env=env)
+    run = subprocess.run([FREECADCMD, str(script)], capture_output=True, text=True, timeout=300, env=env)
+    assert out.exists(), "the inspection died (exit code %d): %s" % (run.returncode, run.stderr[-2000:])
     report = json.loads(out.read_text())
     assert "error" not in report, report
     return report

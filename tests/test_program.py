@@ -295,3 +295,12 @@ def test_program_module_uses_only_the_standard_library():
             "heavy = {'numpy', 'cadquery', 'torch', 'OCP', 'trimesh'} & set(sys.modules); print(sorted(heavy))" % REPO)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_validate_rejects_non_finite_numbers_in_programs_built_in_code():
+    prog = P.from_dict(table())
+    leg = prog.parts[1]
+    bad_ext = P.Extrusion(leg.extrusions[0].plane, leg.extrusions[0].profile, P.Extent("one_sided", float("inf")))
+    bad = P.Program(prog.category, prog.parts[:1] + (P.Part("leg", 0, (bad_ext,)),) + prog.parts[2:])
+    with pytest.raises(P.ProgramError, match=r"parts\[1\].extrusions\[0\].extent.distance: must be finite"):
+        P.validate(bad)

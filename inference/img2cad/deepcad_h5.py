@@ -17,12 +17,11 @@ import dataclasses
 import math
 import os
 import sys
-import tempfile
 
 import h5py
 import numpy as np
 
-from freecad_img2cad import deepcad, program
+from freecad_img2cad import deepcad, files, program
 from freecad_img2cad.program import ProgramError, Symmetry
 
 H5_NAME = "cad.h5"
@@ -133,26 +132,12 @@ def write(prog, path):
 
 def _write(contents, path):
     data, attrs = contents
-    fd, tmp = tempfile.mkstemp(prefix=".img2cad-", suffix=".h5.tmp", dir=os.path.dirname(os.path.abspath(path)))
-    os.close(fd)
-    try:
+    with files.atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             for name, values in data.items():
                 f.create_dataset(name, data=values)
             for name, value in attrs.items():
                 f.attrs[name] = value
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; give it a normal file's mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask():
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
 
 
 # ----------------------------------------------------------------------------- command line

@@ -48,9 +48,7 @@ class Built:
 
 def build(prog):
     """Program -> Built. Raises ProgramError for a malformed program, KernelError for bad geometry."""
-    # Re-reading the JSON form checks every number for finiteness and range, which
-    # program.validate alone does not do for programs built in code; OCCT hangs on inf.
-    program.from_dict(program.to_dict(prog))
+    program.validate(prog)  # checks every number first: OCCT hangs on inf
     warnings = []
     parts = tuple(BuiltPart(i, p.name, _build_part(i, p, warnings)) for i, p in enumerate(prog.parts))
     solid, face_parts = _fuse(parts)

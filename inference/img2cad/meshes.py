@@ -7,8 +7,6 @@ the mesh of a closed solid is watertight; each B-rep face already knows its part
 writes a temporary file in the target folder and renames it into place.
 """
 
-import os
-import tempfile
 from dataclasses import dataclass
 
 import cadquery as cq
@@ -21,6 +19,8 @@ from OCP.TopLoc import TopLoc_Location
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
+
+from freecad_img2cad import files
 
 from .render import label_colour
 
@@ -158,21 +158,5 @@ def write_step(built, path, name):
 
 def atomic_write(path, write):
     """Call write(tmp) on a temporary file next to `path`, then rename it to `path`."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".img2cad-", suffix=".tmp", dir=directory)
-    os.close(fd)
-    try:
+    with files.atomic_path(path) as tmp:
         write(tmp)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes it private; give it a normal file's mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _umask():
-    """The process umask (reading it means setting it; a private mask meanwhile is the safe side)."""
-    mask = os.umask(0o077)
-    os.umask(mask)
-    return mask

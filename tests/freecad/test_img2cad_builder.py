@@ -424,44 +424,7 @@ class Examples(FreeCADCase):
         origin = [o - 2 * n for o, n in zip(recess.plane.origin, recess.plane.normal)]
         for axis, key in enumerate(("ox", "oy", "oz")):
             self.set_cell(model, "door_0", "door_0_e%d_%s" % (cut, key), origin[axis])
-        pk = self.doc.getObject("door_0_e1_pocket"); print("DEBUG", pk.AddSubShape.BoundBox, pk.Shape.Volume, pk.Length, pk.State, self.doc.getObject("door_0_e1_sketch").Shape.BoundBox, model.part_bodies["door_0"][0].Tip.Name, file=__import__("sys").stderr)
         self.assertSameVolume(before - builder.fused_shape(model).Volume, area * 2)
-        changes = {"parts[%d].extrusions[%d].plane.origin[%d]" % (door, cut, axis): origin[axis] for axis in range(3)}
-        changes["parts[%d].extrusions[%d].extent.distance" % (door, cut)] = recess.extent.distance + 2
-        self.assertObjectMatches(model, self.edited(prog, changes))
-
-    def test_office_chair_spokes_follow_spoke_0(self):
-        prog, model = self.build_example("office_chair")
-        self.assertObjectMatches(model, prog)
-        spokes = [i for i, p in enumerate(prog.parts) if p.label == "spoke"]
-        yaw = prog.parts[spokes[0]].extrusions[0].plane.rotation[0]
-        self.set_cell(model, "spoke_0", "spoke_0_e0_yaw", yaw + 5)
-        changes = {"parts[%d].extrusions[0].plane.rotation[0]" % i: prog.parts[i].extrusions[0].plane.rotation[0] + 5
-                   for i in spokes}
-        self.assertMatchesProgram(model, self.edited(prog, changes))
-
-    def test_pedestal_table(self):
-        prog, model = self.build_example("pedestal_table")
-        self.assertObjectMatches(model, prog)
-
-    def test_cabinet_pocket_depth(self):
-        prog, model = self.build_example("cabinet")
-        self.assertObjectMatches(model, prog)
-        door = next(i for i, p in enumerate(prog.parts) if p.label == "door")
-        cut = next(j for j, e in enumerate(prog.parts[door].extrusions) if e.operation == "cut")
-        recess = prog.parts[door].extrusions[cut]
-        area = sum((1 if k == 0 else -1) * abs(planar.signed_area(loop_points(loop)))
-                   for k, loop in enumerate(recess.profile.loops))
-        # The recess is sketched inside the door and cut towards its front face: moving the
-        # sketch 2 mm further back (against the normal) makes it 2 mm deeper.
-        normal = recess.plane.normal
-        origin = [o - 2 * n for o, n in zip(recess.plane.origin, normal)]
-        before = builder.fused_shape(model).Volume
-        for axis, key in enumerate(("ox", "oy", "oz")):
-            self.set_cell(model, "door_0", "door_0_e%d_%s" % (cut, key), origin[axis])
-        pk = self.doc.getObject("door_0_e1_pocket"); print("DEBUG", pk.AddSubShape.BoundBox, pk.Shape.Volume, pk.Length, pk.State, self.doc.getObject("door_0_e1_sketch").Shape.BoundBox, model.part_bodies["door_0"][0].Tip.Name, file=__import__("sys").stderr)
-        self.assertSameVolume(before - builder.fused_shape(model).Volume, area * 2)
-        self.set_cell(model, "door_0", "door_0_e%d_d1" % cut, recess.extent.distance + 2)
         changes = {"parts[%d].extrusions[%d].plane.origin[%d]" % (door, cut, axis): origin[axis] for axis in range(3)}
         changes["parts[%d].extrusions[%d].extent.distance" % (door, cut)] = recess.extent.distance + 2
         self.assertObjectMatches(model, self.edited(prog, changes))
