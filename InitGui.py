@@ -2,6 +2,11 @@
 # FreeCADGui already in the namespace, and names defined at the top of this file are not
 # visible inside the class, so the class body and every method import what they need.
 
+from freecad_img2cad import resources as img2cad_resources
+
+# At start-up, not on activation: the preference page's preferences-img2cad.svg lives here too.
+FreeCADGui.addIconPath(img2cad_resources.ICON_DIR)
+
 
 class Img2CADWorkbench(Workbench):
     """Photo of furniture -> editable PartDesign model; the commands live in freecad_img2cad.commands."""
@@ -13,22 +18,11 @@ class Img2CADWorkbench(Workbench):
     del _icon
 
     def Initialize(self):
-        import FreeCADGui
-        from freecad_img2cad import commands, resources
+        from freecad_img2cad import commands
 
         commands.register()
-        FreeCADGui.addIconPath(resources.ICON_DIR)
         self.appendToolbar("Img2CAD", list(commands.COMMANDS))
         self.appendMenu("Img2CAD", list(commands.COMMANDS))
-
-    def Activated(self):
-        pass
-
-    def Deactivated(self):
-        pass
-
-    def GetClassName(self):
-        return "Gui::PythonWorkbench"
 
 
 FreeCADGui.addWorkbench(Img2CADWorkbench())

@@ -105,7 +105,7 @@ def convert_one(path, out, staging, claimed):
         fcstd, step = [os.path.join(out, stem + ext) for ext in (".FCStd", ".step")]
         write_outputs(doc, model, staging, fcstd, step)
     except commands.USER_ERRORS as e:
-        return failure(path, str(e))
+        return failure(path, e)
     except Exception as e:  # a builder bug: report it for this program, keep going
         traceback.print_exc()
         return failure(path, "internal error: %s: %s" % (type(e).__name__, e))
@@ -116,11 +116,8 @@ def convert_one(path, out, staging, claimed):
                  "seconds": round(time.monotonic() - started, 3)}, **summary)
 
 
-def failure(path, message):
-    """A failed result; its message always starts with the program's path."""
-    if not message.startswith(path):
-        message = "%s: %s" % (path, message)
-    return {"program": path, "ok": False, "error": message}
+def failure(path, error):
+    return {"program": path, "ok": False, "error": commands.failure_text(path, error)}
 
 
 def summarize(doc, model):

@@ -14,22 +14,15 @@ into every body of its part that it intersects.
 import json
 import math
 import os
-import tempfile
-import zlib
 from dataclasses import dataclass
 
 import FreeCAD as App
 import Part
 import Sketcher
 
-from . import parameters, planar, program, provenance
+from . import files, palette, parameters, planar, program, provenance
 
-PALETTE = (
-    (0.80, 0.52, 0.25), (0.35, 0.55, 0.75), (0.55, 0.70, 0.35), (0.85, 0.75, 0.40),
-    (0.65, 0.40, 0.60), (0.40, 0.70, 0.70), (0.85, 0.45, 0.45), (0.55, 0.55, 0.58),
-    (0.60, 0.45, 0.30), (0.45, 0.45, 0.80), (0.75, 0.60, 0.75), (0.35, 0.60, 0.45),
-)
-MIN_OVERLAP = 1e-6  # mm^3: a cut whose common volume with a body is smaller misses it
+MIN_OVERLAP = 1e-6  # mm^3: solids sharing less volume do not overlap
 VOLUME_RTOL = 1e-5  # a checked union may differ this much (relative) from |a| + |b| - |a & b|
 FUZZY = 1e-6  # fuzzy-boolean tolerance, relative to the operands' size, for the last retry
 
@@ -48,17 +41,14 @@ class Model:
     provenance: object  # App::FeaturePython record (see provenance.py)
     part_bodies: dict  # part name -> list of its bodies
 
-    @property
-    def program(self):
-        """The program as built (the structure; current values come from readback)."""
-        return program.loads(self.provenance.Program)
-
 
 def build(doc, prog, progress=None):
     """Add the whole tree for `prog` to `doc`, recompute and check every feature.
 
-    On failure everything this call added is removed again and BuildError is
-    raised. The caller owns the undo transaction.
+    Raises BuildError on failure. The caller owns the undo transaction: inside an
+    open one, its abortTransaction() takes the added objects away (removing them
+    here as well makes FreeCAD 0.20 crash on that abort); outside, this call
+    removes everything it added before raising.
     """
     try:
         program.validate(prog)
@@ -68,7 +58,8 @@ def build(doc, prog, progress=None):
     try:
         return _Builder(doc, prog, progress or (lambda fraction, message: None)).run()
     except BaseException:
-        _remove_new_objects(doc, before)
+        if not (doc.UndoMode and doc.HasPendingTransaction):
+            _remove_new_objects(doc, before)
         raise
 
 
@@ -100,40 +91,40 @@ def find_model(doc, name=None):
 
 
 def export_step(model, path):
-    """Write the model's part containers to a STEP file, atomically."""
+    """Write the model's bodies to a STEP file, atomically. (Exporting the App::Part
+    containers would also visit their spreadsheets and warn "has null shape".)"""
     import Import
 
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".img2cad-", suffix=".step", dir=directory)
-    os.close(fd)
-    try:
-        Import.export(list(model.part_containers), tmp)
+    with files.atomic_path(path) as tmp:
+        Import.export(list(model.bodies), tmp)
         if os.path.getsize(tmp) == 0:
             raise BuildError("%s: STEP export wrote nothing" % path)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def fused_shape(model):
-    """Union of all bodies' shapes, in world coordinates."""
-    fused = None
+    """Union of all bodies' shapes, in world coordinates.
+
+    Bodies whose boxes touch are fused one by one (each union checked); groups
+    that cannot meet are put side by side in a compound, saving the booleans."""
+    clusters = []  # [fused shape, bound box]
     for body in model.bodies:
         shape = body.Shape.copy()
         shape.Placement = body.getGlobalPlacement()
-        try:
-            fused = shape if fused is None else union(fused, shape)
-        except Part.OCCError as e:
-            raise BuildError("cannot fuse body %s with the bodies before it (%s)" % (body.Name, e)) from None
-    return fused
+        near = [c for c in clusters if c[1].intersect(shape.BoundBox)]
+        for cluster in near:
+            try:
+                shape = union(cluster[0], shape)
+            except Part.OCCError as e:
+                raise BuildError("cannot fuse body %s with the bodies before it (%s)" % (body.Name, e)) from None
+        clusters = [c for c in clusters if not any(c is n for n in near)] + [[shape, shape.BoundBox]]
+    return clusters[0][0] if len(clusters) == 1 else Part.makeCompound([c[0] for c in clusters])
 
 
-def union(a, b):
+def union(a, b, overlap=None):
     """a | b, checked by volume: OCCT 7.6 sometimes returns one operand unchanged
-    (a seat fused with a back lost the seat), so retry swapped, then fuzzy."""
-    expected = a.Volume + b.Volume - a.common(b).Volume
+    (a seat fused with a back lost the seat), so retry swapped, then fuzzy.
+    `overlap` is the volume of a & b when the caller has it."""
+    expected = a.Volume + b.Volume - (_overlap(a, b) if overlap is None else overlap)
     size = max(1.0, a.BoundBox.DiagonalLength, b.BoundBox.DiagonalLength)
     for attempt in (lambda: a.fuse(b), lambda: b.fuse(a), lambda: a.fuse(b, FUZZY * size)):
         result = attempt()
@@ -142,9 +133,21 @@ def union(a, b):
     raise Part.OCCError("the union has volume %.6g, expected %.6g" % (result.Volume, expected))
 
 
-def label_color(label):
-    """A stable colour per part label: the same label always gets the same colour."""
-    return PALETTE[zlib.crc32(label.encode("utf-8")) % len(PALETTE)]
+def _overlap(a, b):
+    """Volume common to two solids (no boolean when their boxes are apart)."""
+    return a.common(b).Volume if a.BoundBox.intersect(b.BoundBox) else 0.0
+
+
+def _joined(a, b, keep=True):
+    """a | b when it is one solid (the two overlap or share a face), else None.
+    With keep False, overlapping solids give `a` itself: nobody needs their union."""
+    if not a.BoundBox.intersect(b.BoundBox):
+        return None
+    overlap = a.common(b).Volume
+    if overlap > MIN_OVERLAP and not keep:
+        return a
+    fused = union(a, b, overlap)
+    return fused if len(fused.Solids) == 1 else None
 
 
 # ----------------------------------------------------------------------------- building
@@ -164,7 +167,11 @@ class _Builder:
         self.containers = [self._add("App::Part", p.name, self.root) for p in prog.parts]
         sheets = [self._add("Spreadsheet::Sheet", parameters.sheet_name(p.name), c)
                   for p, c in zip(prog.parts, self.containers)]
-        self.plan = parameters.plan(prog, {p.name: s.Name for p, s in zip(prog.parts, sheets)}, self.model_sheet.Name)
+        try:
+            self.plan = parameters.plan(prog, {p.name: s.Name for p, s in zip(prog.parts, sheets)},
+                                        self.model_sheet.Name)
+        except ValueError as e:
+            raise BuildError(str(e)) from None
         _fill_sheet(self.model_sheet, "model", self.plan.model_cells)
         for part_sheet, sheet in zip(self.plan.parts, sheets):
             _fill_sheet(sheet, part_sheet.part, part_sheet.cells)
@@ -191,32 +198,36 @@ class _Builder:
         return obj
 
     def _part(self, i, part):
-        """Sketch + Pad/Pocket per extrusion, grouped into bodies that each stay one solid."""
+        """Sketch + Pad/Pocket per extrusion, grouped into bodies that each stay one solid.
+
+        Each group tracks its body's solid so far (what PartDesign will compute),
+        except after the part's last extrusion, where nothing asks for it. A cut
+        that misses every body still goes into the first, so that editing its
+        cells can bring it onto the part."""
         groups = []  # [body, its solid so far], in creation order
         for j, ext in enumerate(part.extrusions):
             where = "parts[%d] (%s).extrusions[%d]" % (i, part.name, j)
+            last = j == len(part.extrusions) - 1
             try:
                 prism = extrusion_prism(ext)
+                if ext.operation == "cut":
+                    targets = [g for g in groups if _overlap(g[1], prism) > MIN_OVERLAP] or groups[:1]
+                    for g in targets:
+                        self._feature(i, j, g[0], "Pocket", where)
+                        if not last:
+                            g[1] = g[1].cut(prism)
+                    continue
+                group = None
+                for g in groups:
+                    joined = _joined(g[1], prism, keep=not last)
+                    if joined is not None:
+                        group, g[1] = g, joined
+                        break
+                if group is None:
+                    group = [self._body(i, part, len(groups)), prism]
+                    groups.append(group)
             except Part.OCCError as e:
-                raise BuildError("%s: cannot make the extruded solid (%s)" % (where, e)) from None
-            if ext.operation == "cut":
-                targets = [g for g in groups if g[1].common(prism).Volume > MIN_OVERLAP] or groups[:1]
-                for g in targets:
-                    self._feature(i, j, g[0], "Pocket", where)
-                    g[1] = g[1].cut(prism)
-                continue
-            group = None
-            for g in groups:
-                try:
-                    fused = union(g[1], prism)
-                except Part.OCCError as e:
-                    raise BuildError("%s: cannot fuse it with the part so far (%s)" % (where, e)) from None
-                if len(fused.Solids) == 1:
-                    group, g[1] = g, fused
-                    break
-            if group is None:
-                group = [self._body(i, part, len(groups)), prism]
-                groups.append(group)
+                raise BuildError("%s: cannot build its solid to place it in a body (%s)" % (where, e)) from None
             self._feature(i, j, group[0], "Pad", where)
 
     def _body(self, i, part, k):
@@ -279,7 +290,7 @@ class _Builder:
     def _style(self):
         """Colours by label and only each body's result visible (GUI only: headless objects have no view)."""
         for body, i in zip(self.bodies, self.body_parts):
-            color = label_color(self.prog.parts[i].label)
+            color = palette.label_colour(self.prog.parts[i].label)
             for obj in [body] + list(body.Group):
                 view = getattr(obj, "ViewObject", None)
                 if view is None:

@@ -33,8 +33,10 @@ def import_program(doc, path, progress=None):
 
 
 def build_program(doc, prog, progress=None):
-    """Build `prog` into `doc` inside one transaction; on failure the builder removes what it
-    added and the transaction is aborted, so the document and its undo stack are unchanged."""
+    """Build `prog` into `doc` inside one transaction. On failure the transaction is aborted,
+    which removes everything the build added when the document records undo (the GUI); when it
+    does not (freecadcmd), the builder removes its objects itself. Either way the document and
+    its undo stack end up unchanged."""
     doc.openTransaction(IMPORT_TRANSACTION)
     try:
         model = builder.build(doc, prog, progress)
@@ -57,6 +59,12 @@ def export_step(doc, path):
     model = builder.find_model(doc)
     builder.export_step(model, path)
     return model
+
+
+def failure_text(path, error):
+    """One line naming the file first, whether or not the error already does."""
+    text = str(error)
+    return text if text.startswith(str(path)) else "%s: %s" % (path, text)
 
 
 def with_suffix(path, suffixes):
@@ -141,7 +149,7 @@ class ImportProgramCommand(_Command):
         except USER_ERRORS as e:
             if created:
                 FreeCAD.closeDocument(doc.Name)
-            report_error(IMPORT_TRANSACTION, e)
+            report_error(IMPORT_TRANSACTION, failure_text(path, e))
             return
         _fit_view(doc)
 
@@ -158,10 +166,11 @@ class ExportProgramCommand(_Command):
         path = choose_file(self.menu_text.rstrip("…"), PROGRAM_FILTER, save=True)
         if not path:
             return
+        path = with_suffix(path, (program.SUFFIX,))
         try:
-            export_program(FreeCAD.ActiveDocument, with_suffix(path, (program.SUFFIX,)))
+            export_program(FreeCAD.ActiveDocument, path)
         except USER_ERRORS as e:
-            report_error("Export CAD program", e)
+            report_error("Export CAD program", failure_text(path, e))
 
 
 class ExportStepCommand(_Command):
@@ -176,10 +185,11 @@ class ExportStepCommand(_Command):
         path = choose_file(self.menu_text.rstrip("…"), STEP_FILTER, save=True)
         if not path:
             return
+        path = with_suffix(path, (".step", ".stp"))
         try:
-            export_step(FreeCAD.ActiveDocument, with_suffix(path, (".step", ".stp")))
+            export_step(FreeCAD.ActiveDocument, path)
         except USER_ERRORS as e:
-            report_error("Export STEP", e)
+            report_error("Export STEP", failure_text(path, e))
 
 
 COMMANDS = {c.name: c for c in (ImportProgramCommand(), ExportProgramCommand(), ExportStepCommand())}

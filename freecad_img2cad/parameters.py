@@ -35,9 +35,9 @@ FIRST_ROW = 2  # row 1 holds the column headers
 # FreeCAD rejects aliases that read as units, constants or cell addresses.
 _RESERVED = frozenset("""
 nm um mm cm dm m km mi yd ft in thou mil l ml s min h hz mg g kg t lb oz st cwt a ma ka k mk uk mol cd
-n kn mn pa kpa mpa gpa psi ksi w mw kw va j kj ws ev kev mev kwh cal kcal c f hh t wb v mv kv ohm deg rad
+n kn mn pa kpa mpa gpa psi ksi w mw kw va j kj ws ev kev mev kwh cal kcal c f wb v mv kv ohm deg rad
 gon ms us nf uf mf pf lbf e pi
-""".split())
+""".split())  # compared in lower case
 _IDENTIFIER = re.compile(r"^[a-z][a-z0-9_]*$")
 _CELL_LIKE = re.compile(r"^[a-z]{1,3}[0-9]+$", re.IGNORECASE)
 _PATH_TOKEN = re.compile(r"\.?([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
@@ -330,9 +330,8 @@ def _linked(cells, extrusions, master_sheet, master, copy, centre, tol):
                 wraps = round((ec.plane.rotation[0] - em.plane.rotation[0] - turn) / 360.0)
                 formulas.update(_turn_formulas(master_sheet.sheet, mcells.aliases, ccells.aliases, turn_alias,
                                                centre, wraps))
-    master_cells = [c for c in master_sheet.cells if c.paths]  # skip the master's own turn cell
     out = []
-    for mc, cc in zip(master_cells, cells):
+    for mc, cc in zip(master_sheet.cells, cells):  # same structure: the same cells in the same order
         formula = formulas.get(cc.alias)
         if formula is None:
             ref = "%s.%s" % (master_sheet.sheet, mc.alias)

@@ -3,11 +3,12 @@ structure stored in the model's provenance record.
 
 Each bound cell is found by its alias (so moved rows still work) or, when the
 user renamed the alias, by its address. Lengths are multiplied by the model
-sheet's ``scale``. The result is validated; a bad edit is reported with the cell
+sheet's ``scale``; plane angles beyond a full turn are wrapped into (-180, 180]. The result is validated; a bad edit is reported with the cell
 that holds it.
 """
 
 import json
+import math
 
 from . import builder, parameters, program, provenance
 
@@ -26,6 +27,8 @@ def read_program(doc, name=None):
         if sheet_name not in sheets:
             raise program.ProgramError("%s.%s" % (sheet_name, alias), "the spreadsheet is missing from the model")
         value = _cell_number(sheets[sheet_name], alias, address)
+        if any(".plane.rotation[" in path for path in paths) and abs(value) > 360.0:
+            value = math.remainder(value, 360.0)  # turned copies can pass a full turn
         for path in paths:
             parameters.assign(data, path, value)
             where[path] = "%s.%s" % (sheet_name, alias)

@@ -132,3 +132,23 @@ def test_build_failure_is_reported_although_freecadcmd_exits_0(tmp_path):
     assert run.returncode == 1
     assert "chair.img2cad.json: not built" in run.stderr, run.stderr
     assert os.listdir(out) == []
+
+
+def test_missing_freecadcmd_timeout_and_unwritable_out_are_one_line_errors(tmp_path):
+    chair = os.path.join(EXAMPLES, "chair" + program.SUFFIX)
+    run = fcstd(chair, "--out", str(tmp_path / "out"), "--freecadcmd", str(tmp_path / "no-such-freecadcmd"))
+    assert run.returncode == 2 and "FreeCADCmd not found" in run.stderr, run.stderr
+
+    stuck = tmp_path / "stuck.sh"
+    stuck.write_text("#!/bin/sh\nsleep 60\n")
+    stuck.chmod(0o755)
+    run = fcstd(chair, "--out", str(tmp_path / "out"), "--freecadcmd", str(stuck), "--timeout", "0.5")
+    assert run.returncode == 1
+    (line,) = run.stderr.splitlines()
+    assert "chair.img2cad.json: not built (FreeCADCmd did not finish within 0.5 s" in line, line
+    assert os.listdir(tmp_path / "out") == []
+
+    (tmp_path / "taken").write_text("a file, not a folder")
+    run = fcstd(chair, "--out", str(tmp_path / "taken"))
+    assert run.returncode == 1
+    assert run.stderr.startswith("error: --out %s: " % (tmp_path / "taken")), run.stderr

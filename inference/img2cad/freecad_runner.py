@@ -43,7 +43,11 @@ def main(args):
             continue
         valid.append(path)
     if valid:
-        results, problem = run_batch(exe, valid, args.out, args.timeout)
+        try:
+            results, problem = run_batch(exe, valid, args.out, args.timeout)
+        except OSError as e:  # --out cannot be created or written
+            print("error: --out %s: %s" % (args.out, e.strerror or e), file=sys.stderr)
+            return 1
         if problem and all(os.path.abspath(p) in results for p in valid):
             print("error: %s" % problem, file=sys.stderr)  # no per-program line will say it
             failed += 1

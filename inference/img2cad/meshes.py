@@ -21,8 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from freecad_img2cad import files
-
-from .render import label_colour
+from freecad_img2cad.palette import label_colour
 
 TOLERANCE = 0.2  # mm: largest distance between a triangle and the surface it stands for
 ANGULAR_TOLERANCE = 0.1  # rad: largest angle between neighbouring triangles on a curved face

@@ -5,26 +5,14 @@ The colours are stable (a label always gets the same colour), so pictures of
 different programs can be compared, and the STEP and GLB writers reuse them.
 """
 
-import colorsys
 import os
-import zlib
 
 import numpy as np
 
-from freecad_img2cad import program
+from freecad_img2cad.palette import label_colour
 
 VIEW_DIRECTION = (0.55, -1.0, 0.6)  # camera from the front (-Y), a little right (+X) and above
 EDGE_ANGLE = 30.0  # degrees: draw mesh edges sharper than this as outlines
-_LABELS = tuple(dict.fromkeys(label for cat in program.CATEGORIES for label in program.VOCABULARY[cat]))
-
-
-def label_colour(label):
-    """(r, g, b) in [0, 1] for a part label; vocabulary labels get well-separated hues."""
-    k = _LABELS.index(label) if label in _LABELS else zlib.crc32(label.encode("utf-8"))
-    hue = (k * 0.618033988749895) % 1.0  # golden-ratio steps keep neighbouring indices apart
-    saturation = 0.45 + 0.2 * (k % 2)
-    value = 0.9 - 0.15 * (k % 3 == 2)
-    return colorsys.hsv_to_rgb(hue, saturation, value)
 
 
 def render_png(part_mesh, path, size=(800, 600)):

@@ -2,13 +2,15 @@
 
 Activates the Img2CAD workbench, runs the real Import command (only the file dialog is
 replaced) on examples/chair.img2cad.json, checks it is one undo step, renders the model and
-checks the picture is not blank, undoes and redoes, then imports a malformed program and
-checks the error message and that nothing changed. Writes IMG2CAD_SMOKE_OUT/result.json and
-leaves with os._exit: 0 when every check passed, 1 otherwise.
+checks the picture is not blank, undoes and redoes, runs both Export commands, then imports a
+malformed program and one PartDesign cannot build, checking each error message and that
+nothing changed. Writes IMG2CAD_SMOKE_OUT/result.json and leaves with os._exit: 0 when every
+check passed, else 1.
 """
 
 import json
 import os
+import sys
 import time
 import traceback
 
@@ -17,8 +19,9 @@ import FreeCADGui
 from PySide import QtCore, QtGui
 
 OUT = os.environ["IMG2CAD_SMOKE_OUT"]
-REPO = os.environ["IMG2CAD_REPO"]
-CHAIR = os.path.join(REPO, "examples", "chair.img2cad.json")
+sys.path.insert(0, os.path.join(os.environ["IMG2CAD_REPO"], "tests", "freecad"))
+from test_img2cad_commands import CHAIR, program, split_by_cut, write_json  # noqa: E402
+
 COMMANDS = ("Img2CAD_ImportProgram", "Img2CAD_ExportProgram", "Img2CAD_ExportStep")
 MIN_INK = 0.02  # fraction of the screenshot that must differ from the white background
 
@@ -61,6 +64,15 @@ def dismiss_message_box(seen):
         QtCore.QTimer.singleShot(100, lambda: dismiss_message_box(seen))
 
 
+def import_expecting_error(chosen, path):
+    """Run the Import command on `path`; returns the text of the error box it had to open."""
+    seen = []
+    QtCore.QTimer.singleShot(100, lambda: dismiss_message_box(seen))
+    chosen.append(path)
+    FreeCADGui.runCommand("Img2CAD_ImportProgram")
+    return next((m for m in seen if m), "")
+
+
 def smoke():
     from freecad_img2cad import commands
 
@@ -96,20 +108,27 @@ def smoke():
     doc.redo()
     check(object_names(doc) == built, "redo brings it back")
 
-    bad = os.path.join(OUT, "bad.img2cad.json")
-    with open(CHAIR, encoding="utf-8") as f:
-        data = json.load(f)
+    chosen.append(os.path.join(OUT, "exported"))  # the commands add the missing suffix
+    FreeCADGui.runCommand("Img2CAD_ExportProgram")
+    exported = program.load(os.path.join(OUT, "exported" + program.SUFFIX))
+    check(len(exported.parts) == len(program.load(CHAIR).parts), "Export CAD program wrote the program")
+    chosen.append(os.path.join(OUT, "exported"))
+    FreeCADGui.runCommand("Img2CAD_ExportStep")
+    with open(os.path.join(OUT, "exported.step"), "rb") as f:
+        check(f.read(12) == b"ISO-10303-21", "Export STEP wrote a STEP file")
+
+    data = program.to_dict(program.load(CHAIR))
     data["parts"][0]["extrusions"][0]["extent"]["distance"] = 0
-    with open(bad, "w", encoding="utf-8") as f:
-        json.dump(data, f)
-    seen = []
-    QtCore.QTimer.singleShot(100, lambda: dismiss_message_box(seen))
-    chosen.append(bad)
-    FreeCADGui.runCommand("Img2CAD_ImportProgram")
-    message = next((m for m in seen if m), "")
+    bad = write_json(OUT, "bad.img2cad.json", data)
+    message = import_expecting_error(chosen, bad)
     check("bad.img2cad.json" in message and "parts[0].extrusions[0].extent.distance" in message,
-          "the error box names the file and the field: %r" % message)
-    check(object_names(doc) == built and len(doc.UndoNames) == 1, "the failed import changed nothing")
+          "a malformed program: the error box names the file and the field: %r" % message)
+    check(object_names(doc) == built and len(doc.UndoNames) == 1, "the malformed program changed nothing")
+
+    message = import_expecting_error(chosen, write_json(OUT, "split.img2cad.json", split_by_cut()))
+    check("seat_0" in message and "Pocket" in message,
+          "a program PartDesign cannot build: the error box names part and feature: %r" % message)
+    check(object_names(doc) == built and len(doc.UndoNames) == 1, "the failed build changed nothing")
     return {"objects": len(built), "build_seconds": round(build_s, 3), "ink": round(ink, 4)}
 
 

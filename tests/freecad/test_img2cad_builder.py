@@ -13,7 +13,7 @@ import unittest
 import FreeCAD as App
 import Part
 
-from freecad_img2cad import builder, parameters, planar, program
+from freecad_img2cad import builder, palette, parameters, planar, program
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXAMPLES = ("chair", "office_chair", "pedestal_table", "cabinet")
@@ -50,10 +50,11 @@ def make_program(parts, category="chair", symmetry=None):
 
 
 def four_legs():
-    """A seat on four legs mirrored about x=0 and y=0 (legs 1..3 link to leg 0)."""
+    """A seat with a round hole (a pocket) on four legs mirrored about x=0 and y=0 (legs 1..3 link to leg 0)."""
     legs = [("leg", k, [extrusion(rect(-15, -15, 15, 15), origin=(sx * 150, sy * 120, 0), extent=("one_sided", 400.0))])
             for k, (sx, sy) in enumerate(((-1, -1), (1, -1), (-1, 1), (1, 1)))]
-    seat = ("seat", 0, [extrusion(rect(-200, -160, 200, 160), origin=(0, 0, 400), extent=("one_sided", 30.0))])
+    seat = ("seat", 0, [extrusion(rect(-200, -160, 200, 160), origin=(0, 0, 400), extent=("one_sided", 30.0)),
+                        extrusion(circle(0, 40, 25), origin=(0, 0, 400), extent=("one_sided", 30.0), operation="cut")])
     return make_program([seat] + legs, symmetry={"type": "reflection", "origin": [0, 0, 0], "normal": [1, 0, 0]})
 
 
@@ -148,9 +149,15 @@ class FreeCADCase(unittest.TestCase):
         return builder.build(self.doc, prog)
 
     def set_cell(self, model, part, alias, content):
+        """Edit one cell as a user would, recompute, and check nothing failed."""
         sheet = model.model_sheet if part is None else model.sheets[part]
         sheet.set(alias, str(content))
         self.doc.recompute()
+        self.assertFeaturesValid(model)
+
+    def assertFeaturesValid(self, model):
+        for obj in list(model.sheets.values()) + [model.model_sheet] + model.provenance.Generated:
+            self.assertFalse({"Invalid", "Error", "Touched"} & set(obj.State), "%s: %s" % (obj.Label, obj.State))
 
     def assertBox(self, box, expected, tol=BOX_TOL):
         got = (box.XMin, box.YMin, box.ZMin, box.XMax, box.YMax, box.ZMax)
@@ -162,9 +169,8 @@ class FreeCADCase(unittest.TestCase):
 
     def assertBuiltValid(self, model, prog):
         """Every generated feature recomputed cleanly and sketches are fully constrained."""
+        self.assertFeaturesValid(model)
         generated = model.provenance.Generated
-        for obj in generated:
-            self.assertFalse({"Invalid", "Error", "Touched"} & set(obj.State), "%s: %s" % (obj.Label, obj.State))
         sketches = [o for o in generated if o.TypeId == "Sketcher::SketchObject"]
         for sk in sketches:
             self.assertTrue(sk.FullyConstrained, sk.Label)
@@ -273,9 +279,21 @@ class TreeAndSheets(FreeCADCase):
         self.set_cell(model, "seat_0", "seat_0_e3_l0_c2_y", 40)
         self.assertSameVolume(builder.fused_shape(model).Volume, (150 * 50 - 110 * 20) * 10, 1e-9)
 
-    def test_colours_are_stable_per_label(self):
-        self.assertEqual(builder.label_color("leg"), builder.label_color("leg"))
-        self.assertGreater(len({builder.label_color(label) for label in ("seat", "leg", "back", "arm")}), 1)
+    def test_a_cut_that_misses_is_kept_and_can_be_moved_onto_the_part(self):
+        prog = make_program([("seat", 0, [extrusion(rect(0, 0, 40, 30)), extrusion(circle(200, 15, 5), operation="cut")])])
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        self.assertSameVolume(builder.fused_shape(model).Volume, 40 * 30 * 10, 1e-9)
+        self.set_cell(model, "seat_0", "seat_0_e1_l0_c0_cx", 20)
+        self.assertSameVolume(builder.fused_shape(model).Volume, (40 * 30 - math.pi * 25) * 10, 1e-9)
+
+    def test_bodies_are_coloured_by_label(self):
+        model = self.build(four_legs())
+        colours = {tuple(round(c, 4) for c in body.ViewObject.ShapeColor[:3]) if App.GuiUp else None for body in model.bodies}
+        self.assertEqual(len(colours), 1)  # four legs, one label, one colour (None headless)
+        for cat in program.CATEGORIES:
+            self.assertEqual(len({palette.label_colour(label) for label in program.VOCABULARY[cat]}),
+                             len(program.VOCABULARY[cat]))
 
 
 class Links(FreeCADCase):
@@ -314,6 +332,7 @@ class Links(FreeCADCase):
     def test_scale_cell_scales_the_whole_model(self):
         prog = four_legs()
         model = self.build(prog)
+        self.assertBuiltValid(model, prog)
         before = builder.fused_shape(model)
         self.set_cell(model, None, "scale", 2)
         after = builder.fused_shape(model)
@@ -332,6 +351,18 @@ class Failures(FreeCADCase):
         self.assertTrue(str(caught.exception).startswith("parts[0] (seat_0).extrusions[1]: Pocket failed"),
                         str(caught.exception))
         self.assertEqual(self.doc.Objects, [], "a failed build must leave nothing behind")
+
+    def test_inside_a_transaction_the_abort_removes_a_failed_build(self):
+        prog = make_program([("seat", 0, [
+            extrusion(rect(0, 0, 100, 20)),
+            extrusion(rect(40, -10, 60, 30), operation="cut", extent=("symmetric", 50.0))])])
+        self.doc.UndoMode = 1
+        self.doc.openTransaction("Img2CAD test")
+        with self.assertRaises(builder.BuildError):
+            self.build(prog)
+        self.assertNotEqual(self.doc.Objects, [])  # left for the caller's abort
+        self.doc.abortTransaction()
+        self.assertEqual(self.doc.Objects, [])
 
     def test_an_invalid_program_is_a_build_error_naming_the_field(self):
         prog = make_program([("seat", 0, [extrusion(rect(0, 0, 10, 10))])])
@@ -404,9 +435,14 @@ class Examples(FreeCADCase):
                    for i in spokes}
         self.assertMatchesProgram(model, self.edited(prog, changes))
 
-    def test_pedestal_table(self):
+    def test_pedestal_table_feet_follow_foot_0(self):
         prog, model = self.build_example("pedestal_table")
         self.assertObjectMatches(model, prog)
+        feet = [i for i, p in enumerate(prog.parts) if p.label == "foot"]
+        width = prog.parts[feet[0]].extrusions[0].extent.distance
+        self.set_cell(model, "foot_0", "foot_0_e0_d1", width + 5)
+        changes = {"parts[%d].extrusions[0].extent.distance" % i: width + 5 for i in feet}
+        self.assertObjectMatches(model, self.edited(prog, changes))
 
     def test_cabinet_pocket_depth(self):
         prog, model = self.build_example("cabinet")

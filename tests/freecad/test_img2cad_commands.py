@@ -41,23 +41,20 @@ def write_json(directory, name, data):
     return path
 
 
+def rectangle(half_width, half_depth):
+    corners = [(half_width, -half_depth), (half_width, half_depth), (-half_width, half_depth), (-half_width, -half_depth)]
+    return {"start": [-half_width, -half_depth], "curves": [{"type": "line", "end": list(c)} for c in corners]}
+
+
 def split_by_cut():
-    """A valid program PartDesign cannot build: the cut slices the only slab in two."""
-    prog = program.load(CHAIR)
-    data = program.to_dict(prog)
-    square = {"start": [-300.0, -300.0], "curves": [{"type": "line", "end": e} for e in
-                                                       ([300.0, -300.0], [300.0, 300.0], [-300.0, 300.0], [-300.0, -300.0])]}
-    slot = {"start": [-10.0, -400.0], "curves": [{"type": "line", "end": e} for e in
-                                                    ([10.0, -400.0], [10.0, 400.0], [-10.0, 400.0], [-10.0, -400.0])]}
-    seat = data["parts"][0]
-    seat["extrusions"] = [
-        {"plane": {"origin": [0.0, 0.0, 430.0], "rotation": [0.0, 0.0, 0.0]}, "profile": {"outer": square},
-         "extent": {"type": "one_sided", "distance": 30.0}, "operation": "new"},
-        {"plane": {"origin": [0.0, 0.0, 420.0], "rotation": [0.0, 0.0, 0.0]}, "profile": {"outer": slot},
-         "extent": {"type": "one_sided", "distance": 50.0}, "operation": "cut"},
-    ]
-    data["parts"] = [seat]
-    return data
+    """A valid program PartDesign cannot build: the cut slices the only slab, the seat, in two."""
+    def extrusion(z, outline, distance, operation):
+        return {"plane": {"origin": [0.0, 0.0, z], "rotation": [0.0, 0.0, 0.0]}, "profile": {"outer": outline},
+                "extent": {"type": "one_sided", "distance": distance}, "operation": operation}
+
+    seat = {"label": "seat", "instance": 0, "extrusions": [
+        extrusion(430.0, rectangle(300.0, 300.0), 30.0, "new"), extrusion(420.0, rectangle(10.0, 400.0), 50.0, "cut")]}
+    return {"format": program.FORMAT, "version": program.VERSION, "category": "chair", "parts": [seat]}
 
 
 def assert_close_trees(case, a, b, where="program"):

@@ -49,7 +49,7 @@ def dining(d, arms=False):
     tablet = d.chance(0.3)
     z_arm = h + d.mm(200, 260)
     support = sk.circle(s * 0.4) if d.chance(0.5) else sk.rect(s * 0.8, s * 0.8)
-    aw, at, round_end = d.mm(40, 70), d.mm(20, 32), d.uniform(0.1, 0.49)
+    aw, at, round_end, overhang = d.mm(40, 70), d.mm(20, 32), d.uniform(0.1, 0.49), d.mm(15, 40)
     for side in ((1,) if tablet else (-1, 1)):
         x = side * xf
         a.add("arm_support", sk.post(x, yf, zb, z_arm + OV, support))
@@ -58,7 +58,7 @@ def dining(d, arms=False):
             pad = sk.oval(tw, tl) if d.chance(0.4) else sk.rounded_rect(tw, tl, d.mm(30, 80))
             a.add("arm", sk.ext(sk.horizontal(x + tw / 2 - 60, yf + 80 - tl / 2, z_arm), pad, sk.one(d.mm(14, 22))))
         else:
-            y0 = yf - s / 2 - d.mm(15, 40)
+            y0 = yf - s / 2 - overhang
             y1 = yb + (z_arm - zb) * math.tan(math.radians(tilt)) + s / 2  # reaches the back post
             a.add("arm", sk.ext(sk.horizontal(x, (y0 + y1) / 2, z_arm), sk.rounded_rect(aw, y1 - y0, aw * round_end), sk.one(at)))
     return a.program(NO_SYMMETRY if tablet else MIRROR_X, "armchair")
@@ -379,7 +379,7 @@ def stool(d, bar=False):
             a.add("leg", sk.beam(axis(yaw, lift), axis(yaw, zb + OV), sk.circle(s / 2) if round_leg else sk.rect(s, s)))
         else:
             x, y, _ = axis(yaw, 0)
-            a.add("leg", *mb.leg(kind, x, y, 0.0, zb + OV, s))
+            a.add("leg", *mb.leg(kind, x, y, 0.0, zb + OV, s, yaw))
     z_low = d.mm(200, 300) if bar else d.mm(120, 200)
     if bar and d.chance(0.7):
         r_ring = math.hypot(*axis(yaws[0], z_low)[:2])

@@ -13,22 +13,23 @@ HANDLE_KINDS = ("knob", "bar", "bow")
 PULLS = ("handle", "slot", "recess")
 
 
-def leg(kind, x, y, z0, z1, size):
-    """A vertical leg of the given kind and size (section width at the top) from z0 to z1.
+def leg(kind, x, y, z0, z1, size, yaw=0.0):
+    """A vertical leg of the given kind and size (section width at the top) from z0 to z1, its
+    section turned by `yaw` (legs placed around a circle turn with it, so copies are exact rotations).
     tapered: narrows towards the floor in the front view; turned: a thinner round foot section."""
     h = z1 - z0
     if kind == "square":
-        return (sk.post(x, y, z0, z1, sk.rect(size, size)),)
+        return (sk.ext(sk.horizontal(x, y, z0, yaw), sk.rect(size, size), sk.one(h)),)
     if kind == "round":
-        return (sk.post(x, y, z0, z1, sk.circle(size / 2)),)
+        return (sk.ext(sk.horizontal(x, y, z0, yaw), sk.circle(size / 2), sk.one(h)),)
     if kind == "rounded":
-        return (sk.post(x, y, z0, z1, sk.rounded_rect(size, size, size * 0.3)),)
+        return (sk.ext(sk.horizontal(x, y, z0, yaw), sk.rounded_rect(size, size, size * 0.3), sk.one(h)),)
     if kind == "tapered":
-        return (sk.ext(sk.frontal(x, y, z0), sk.trapezoid(size * 0.6, size, h), sk.sym(size / 2)),)
+        return (sk.ext(sk.radial(yaw, x, y, z0), sk.trapezoid(size * 0.6, size, h), sk.sym(size / 2)),)
     if kind == "turned":
         foot = h * 0.3
-        return (sk.post(x, y, z0, z0 + foot + OVERLAP, sk.circle(size * 0.32)),
-                sk.post(x, y, z0 + foot, z1, sk.circle(size / 2), op="join"))
+        return (sk.ext(sk.horizontal(x, y, z0, yaw), sk.circle(size * 0.32), sk.one(foot + OVERLAP)),
+                sk.ext(sk.horizontal(x, y, z0 + foot, yaw), sk.circle(size / 2), sk.one(h - foot), "join"))
     raise ValueError("unknown leg kind %r" % kind)
 
 
@@ -106,6 +107,8 @@ def drawer_stack(a, n, pull, kind, x0, x1, y_face, z0, z1):
     height = (z1 - z0 - gap * (n - 1)) / n
     ft = 20.0
     xc, width = (x0 + x1) / 2, x1 - x0
+    if height < 100 and pull == "recess" or height < 60:
+        pull = "handle"  # too low for a recessed panel or a slot
     for i in range(n):
         zb = z0 + i * (height + gap)
         zc = zb + height / 2

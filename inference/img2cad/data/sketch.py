@@ -83,13 +83,14 @@ def arched(w, h, rise, cx=0.0, y0=0.0, bottom_rise=0.0):
     """A w x h panel standing on y0 whose top edge is an arc rising `rise` above the corners
     (negative: a dip); `bottom_rise` arches the bottom edge upwards the same way (a cut-out)."""
     x0, x1, y1 = cx - w / 2, cx + w / 2, y0 + h
+    flat = max(1.0, w / 100)  # a lower rise is drawn straight: its arc would be nearly a line
     curves = []
-    if abs(bottom_rise) >= 1.0:
+    if abs(bottom_rise) >= flat:
         curves.append(Arc((x1, y0), -_sweep(w, bottom_rise)))
     else:
         curves.append(Line((x1, y0)))
     curves.append(Line((x1, y1)))
-    curves.append(Arc((x0, y1), _sweep(w, rise)) if abs(rise) >= 1.0 else Line((x0, y1)))
+    curves.append(Arc((x0, y1), _sweep(w, rise)) if abs(rise) >= flat else Line((x0, y1)))
     curves.append(Line((x0, y0)))
     return Loop((x0, y0), tuple(curves))
 

@@ -7,6 +7,7 @@ recess, or glazed: a frame with a door_panel inside) and drawer stacks.
 """
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from . import members as mb
 from . import sketch as sk
@@ -45,11 +46,11 @@ def _carcass(d, a, w, depth, h, base, cornice=False):
     if base == "plinth":
         z0 = d.mm(60, 120)
         rec = d.mm(20, 60)
-        outer = sk.rect(w - 2 * t, depth - rec - 20, 0.0, (rec - 20) / 2 - 0.0)
+        outer = sk.rect(w - 2 * t, depth - rec - 20, 0.0, (rec - 20) / 2)
         inner = sk.rect(w - 2 * t - 40, depth - rec - 60, 0.0, (rec - 20) / 2)
         a.add("plinth", sk.ext(sk.horizontal(0, 0, 0), outer, sk.one(z0 + OV), holes=(inner,)))
     elif base == "legs":
-        z0, s = d.mm(100, 250), d.mm(30, 50)
+        z0, s = d.mm(100, min(250, h * 0.3)), d.mm(30, 50)
         kind, inset = d.pick(mb.LEG_KINDS), d.mm(10, 40)
         for x in (-1, 1):
             for y in (-1, 1):
@@ -81,9 +82,10 @@ def _carcass(d, a, w, depth, h, base, cornice=False):
     back = [sk.box(-w / 2 + t - OV, w / 2 - t + OV, depth / 2 - bt, depth / 2, z_bottom, z_top + OV)]
     if d.chance(0.3):  # cable holes through the back
         k, r = d.randint(1, 2), d.mm(20, 40)
+        z = z_bottom + min(d.mm(80, 200), (z_top - z_bottom) / 2)
         for i in range(k):
             x = 0.0 if k == 1 else (i - 0.5) * w * 0.5
-            back.append(sk.ext(sk.frontal(0, depth / 2 + 1, 0), sk.circle(r, x, z_bottom + d.mm(80, 200)), sk.one(bt + 2), "cut"))
+            back.append(sk.ext(sk.frontal(0, depth / 2 + 1, 0), sk.circle(r, x, z), sk.one(bt + 2), "cut"))
     a.add("back_panel", *back)
     return Carcass(w, depth, t, bt, z_bottom + t, z_top, -depth / 2)
 
@@ -99,17 +101,34 @@ def _dividers(a, c, xs, z0, z1):
         a.add("divider", sk.box(x - c.t / 2, x + c.t / 2, c.y_face + 5, c.depth / 2 - c.bt + OV, z0 - OV, z1 + OV))
 
 
-def _door(d, a, look, x0, x1, z0, z1, y_face, hinge, handle_kind, handle_z):
-    """One overlay door on the carcass front. The handle sits on the stile away from the hinge;
-    handle_kind 'cut' routes a vertical finger slot through the door instead."""
+class Front(NamedTuple):
+    """How the fronts of one piece look, drawn once so that every door and drawer matches."""
+
+    look: str  # slab, shaker or glazed
+    handle: str  # a door handle kind, or 'cut' for a routed finger slot
+    pull: str  # drawers: members.PULLS
+    drawer_handle: str
+    arch: float  # glazed doors: the window's arch as a fraction of its width (0: square)
+
+
+def _front_style(d):
+    arch = d.uniform(0.05, 0.3) if d.chance(0.4) else 0.0
+    return Front(d.pick(LOOKS), d.pick(mb.HANDLE_KINDS + ("cut",)), d.pick(mb.PULLS), d.pick(mb.HANDLE_KINDS), arch)
+
+
+def _door(a, front, x0, x1, z0, z1, y_face, hinge, handle_z):
+    """One overlay door on the carcass front, the handle on the stile away from the hinge."""
+    look, handle_kind = front.look, front.handle
     dt = 20.0
     w, h = x1 - x0, z1 - z0
     xc, zc = (x0 + x1) / 2, (z0 + z1) / 2
-    front = y_face - dt
+    face = y_face - dt  # the door's front face
     m = min(90.0, max(60.0, min(w, h) * 0.18))  # stile and rail width
+    if min(w, h) < 2 * m + 80:
+        look = "slab"  # too small for a frame
     if look == "glazed":
-        rise = d.mm(20, min(80, (w - 2 * m) * 0.3)) if d.chance(0.4) else 0.0
-        if rise:
+        rise = min(80.0, (w - 2 * m) * front.arch)
+        if rise >= 10.0:
             hole = sk.arched(w - 2 * m, h - 2 * m - rise, rise, xc, z0 + m)
             pane = sk.arched(w - 2 * m + 16, h - 2 * m - rise + 16, rise, xc, z0 + m - 8)
         else:
@@ -117,9 +136,9 @@ def _door(d, a, look, x0, x1, z0, z1, y_face, hinge, handle_kind, handle_z):
             pane = sk.rect(w - 2 * m + 16, h - 2 * m + 16, xc, zc)
         door = [sk.ext(sk.frontal(0, y_face + OV, 0), sk.rect(w, h, xc, zc), sk.one(dt + OV), holes=(hole,))]
     else:
-        door = [sk.box(x0, x1, front, y_face + OV, z0, z1)]
+        door = [sk.box(x0, x1, face, y_face + OV, z0, z1)]
         if look == "shaker":  # the recessed centre panel is a shallow cut
-            door.append(sk.ext(sk.frontal(0, front + 5, 0), sk.rect(w - 2 * m, h - 2 * m, xc, zc), sk.one(6), "cut"))
+            door.append(sk.ext(sk.frontal(0, face + 5, 0), sk.rect(w - 2 * m, h - 2 * m, xc, zc), sk.one(6), "cut"))
     xh = x1 - 40 if hinge == "left" else x0 + 40
     if handle_kind == "cut":
         door.append(sk.ext(sk.frontal(0, y_face + OV + 1, 0), sk.slot(min(160.0, h * 0.3), 22, xh, handle_z, vertical=True),
@@ -128,18 +147,14 @@ def _door(d, a, look, x0, x1, z0, z1, y_face, hinge, handle_kind, handle_z):
     if look == "glazed":
         a.add("door_panel", sk.ext(sk.frontal(0, y_face - 4, 0), pane, sk.one(dt - 10)))
     if handle_kind != "cut":
-        a.add("handle", *mb.handle(handle_kind, xh, front, handle_z, min(200.0, h * 0.25), vertical=True))
+        a.add("handle", *mb.handle(handle_kind, xh, face, handle_z, min(200.0, h * 0.25), vertical=True))
 
 
-def _door_pair(d, a, look, x0, x1, z0, z1, y_face, handle_kind, handle_z):
+def _door_pair(a, front, x0, x1, z0, z1, y_face, handle_z):
     """Two doors meeting in the middle, hinged on the outside: mirror symmetric."""
     xm = (x0 + x1) / 2
-    _door(d, a, look, x0, xm - GAP / 2, z0, z1, y_face, "left", handle_kind, handle_z)
-    _door(d, a, look, xm + GAP / 2, x1, z0, z1, y_face, "right", handle_kind, handle_z)
-
-
-def _front_style(d):
-    return d.pick(LOOKS), d.pick(mb.HANDLE_KINDS + ("cut",)), d.pick(mb.PULLS), d.pick(mb.HANDLE_KINDS)
+    _door(a, front, x0, xm - GAP / 2, z0, z1, y_face, "left", handle_z)
+    _door(a, front, xm + GAP / 2, x1, z0, z1, y_face, "right", handle_z)
 
 
 # ----------------------------------------------------------------------------- closed storage
@@ -150,7 +165,7 @@ def cabinet(d):
     a = Assembly("storagefurniture")
     w, depth, h = d.mm(450, 1200), d.mm(350, 600), d.mm(700, 1400)
     c = _carcass(d, a, w, depth, h, d.pick(("plinth", "legs", "floor")))
-    look, handle, pull, drawer_handle = _front_style(d)
+    front = _front_style(d)
     x0, x1 = -w / 2 + GAP, w / 2 - GAP
     z1 = c.z_ceiling + c.t - GAP
     if d.chance(0.35):
@@ -158,15 +173,15 @@ def cabinet(d):
         split = w > 800 and d.chance(0.5)
         mids = ((x0, -GAP / 2), (GAP / 2, x1)) if split else ((x0, x1),)
         for a0, a1 in mids:
-            mb.drawer_stack(a, 1, pull, drawer_handle, a0, a1, c.y_face, z1 - dh, z1)
+            mb.drawer_stack(a, 1, front.pull, front.drawer_handle, a0, a1, c.y_face, z1 - dh, z1)
         z1 -= dh + GAP
     z0 = c.z_floor - c.t + GAP
     _shelves(a, c, [z0 + (z1 - z0) * k / 3 for k in (1, 2)][: d.randint(1, 2)], -c.x_in, c.x_in)
     handle_z = z1 - 80 if h < 1000 else (z0 + z1) / 2
     if w <= 600 or d.chance(0.2):
-        _door(d, a, look, x0, x1, z0, z1, c.y_face, d.pick(("left", "right")), handle, handle_z)
+        _door(a, front, x0, x1, z0, z1, c.y_face, d.pick(("left", "right")), handle_z)
         return a.program(NO_SYMMETRY, "cabinet")
-    _door_pair(d, a, look, x0, x1, z0, z1, c.y_face, handle, handle_z)
+    _door_pair(a, front, x0, x1, z0, z1, c.y_face, handle_z)
     return a.program(MIRROR_X, "cabinet")
 
 
@@ -176,24 +191,25 @@ def wardrobe(d):
     n = d.pick((2, 2, 3))
     w, depth, h = d.mm(800, 1200) if n == 2 else d.mm(1200, 1800), d.mm(550, 650), d.mm(1800, 2200)
     c = _carcass(d, a, w, depth, h, d.pick(("plinth", "plinth", "legs")), cornice=d.chance(0.6))
-    look, handle, pull, drawer_handle = _front_style(d)
-    handle = "bar" if handle == "knob" else handle
+    front = _front_style(d)
+    if front.handle == "knob":
+        front = front._replace(handle="bar")  # tall doors get long handles
     x0, x1 = -w / 2 + GAP, w / 2 - GAP
     z0, z1 = c.z_floor - c.t + GAP, c.z_ceiling + c.t - GAP
     if d.chance(0.4):
         k = d.randint(1, 2)
         top = z0 + k * d.mm(180, 240)
-        mb.drawer_stack(a, k, pull, drawer_handle, x0, x1, c.y_face, z0, top)
+        mb.drawer_stack(a, k, front.pull, front.drawer_handle, x0, x1, c.y_face, z0, top)
         z0 = top + GAP
     _dividers(a, c, [0.0] if n == 2 else [-w / 6], c.z_floor, c.z_ceiling)
     _shelves(a, c, [c.z_ceiling - d.mm(300, 400)], -c.x_in, c.x_in)
     handle_z = c.z_floor + d.mm(900, 1100)
     if n == 2:
-        _door_pair(d, a, look, x0, x1, z0, z1, c.y_face, handle, handle_z)
+        _door_pair(a, front, x0, x1, z0, z1, c.y_face, handle_z)
         return a.program(MIRROR_X, "wardrobe")
     third = (x1 - x0) / 3
-    _door(d, a, look, x0, x0 + third - GAP / 2, z0, z1, c.y_face, "left", handle, handle_z)
-    _door_pair(d, a, look, x0 + third + GAP / 2, x1, z0, z1, c.y_face, handle, handle_z)
+    _door(a, front, x0, x0 + third - GAP / 2, z0, z1, c.y_face, "left", handle_z)
+    _door_pair(a, front, x0 + third + GAP / 2, x1, z0, z1, c.y_face, handle_z)
     return a.program(NO_SYMMETRY, "wardrobe")
 
 
@@ -202,21 +218,21 @@ def nightstand(d):
     a = Assembly("storagefurniture")
     w, depth, h = d.mm(380, 600), d.mm(330, 450), d.mm(450, 700)
     c = _carcass(d, a, w, depth, h, d.pick(("legs", "legs", "plinth", "floor")))
-    look, handle, pull, drawer_handle = _front_style(d)
+    front = _front_style(d)
     x0, x1 = -w / 2 + GAP, w / 2 - GAP
     z0, z1 = c.z_floor - c.t + GAP, c.z_ceiling + c.t - GAP
     layout = d.pick(("drawers", "drawer_shelf", "drawer_door"))
     if layout == "drawers":
-        mb.drawer_stack(a, d.randint(1, 3), pull, drawer_handle, x0, x1, c.y_face, z0, z1)
+        mb.drawer_stack(a, d.randint(1, 3), front.pull, front.drawer_handle, x0, x1, c.y_face, z0, z1)
         return a.program(MIRROR_X, "nightstand")
     dh = min(d.mm(120, 180), (z1 - z0) * 0.45)
-    mb.drawer_stack(a, 1, pull, drawer_handle, x0, x1, c.y_face, z1 - dh, z1)
+    mb.drawer_stack(a, 1, front.pull, front.drawer_handle, x0, x1, c.y_face, z1 - dh, z1)
     if layout == "drawer_shelf":
         _shelves(a, c, [z1 - dh - c.t - GAP], -c.x_in, c.x_in, inset=0.0)
         if d.chance(0.5):
             _shelves(a, c, [(z0 + z1 - dh) / 2 - c.t], -c.x_in, c.x_in, inset=30.0)
         return a.program(MIRROR_X, "nightstand")
-    _door(d, a, look, x0, x1, z0, z1 - dh - GAP, c.y_face, d.pick(("left", "right")), handle, z1 - dh - 60)
+    _door(a, front, x0, x1, z0, z1 - dh - GAP, c.y_face, d.pick(("left", "right")), z1 - dh - 60)
     return a.program(NO_SYMMETRY, "nightstand")
 
 
@@ -226,7 +242,7 @@ def sideboard(d):
     a = Assembly("storagefurniture")
     w, depth, h = d.mm(1200, 2200), d.mm(400, 520), d.mm(700, 900)
     c = _carcass(d, a, w, depth, h, d.pick(("legs", "plinth", "floor")))
-    look, handle, pull, drawer_handle = _front_style(d)
+    front = _front_style(d)
     bays = d.pick((("doors", "doors"), ("doors", "drawers", "doors"), ("doors", "drawers"), ("doors", "doors", "doors"),
                    ("drawers", "doors", "doors", "drawers")))
     x0, x1 = -w / 2 + GAP, w / 2 - GAP
@@ -236,23 +252,24 @@ def sideboard(d):
         for i in range(len(bays)):
             b0 = x0 + (x1 - x0) * i / len(bays)
             b1 = x0 + (x1 - x0) * (i + 1) / len(bays)
-            mb.drawer_stack(a, 1, pull, drawer_handle, b0 + GAP / 2, b1 - GAP / 2, c.y_face, z1 - dh, z1)
+            mb.drawer_stack(a, 1, front.pull, front.drawer_handle, b0 + GAP / 2, b1 - GAP / 2, c.y_face, z1 - dh, z1)
         z1 -= dh + GAP
     n = len(bays)
     edges = [x0 + (x1 - x0) * i / n for i in range(n + 1)]
     _dividers(a, c, [-w / 2 + w * i / n for i in range(1, n)], c.z_floor, c.z_ceiling)
     symmetric = bays == bays[::-1]
+    drawers = d.randint(2, 3)
     for i, bay in enumerate(bays):
         b0, b1 = edges[i] + (GAP / 2 if i else 0.0), edges[i + 1] - (GAP / 2 if i < n - 1 else 0.0)
+        middle = (b0 + b1) / 2
         if bay == "drawers":
-            mb.drawer_stack(a, d.randint(2, 3), pull, drawer_handle, b0, b1, c.y_face, z0, z1)
+            mb.drawer_stack(a, drawers, front.pull, front.drawer_handle, b0, b1, c.y_face, z0, z1)
         elif b1 - b0 > 550:
-            _door_pair(d, a, look, b0, b1, z0, z1, c.y_face, handle, z1 - 70)
-        else:  # single doors hinge on the outer side of their half of the sideboard
-            hinge = "left" if (b0 + b1) / 2 < 0 or (not symmetric and i == 0) else "right"
-            if abs((b0 + b1) / 2) < 1.0:
+            _door_pair(a, front, b0, b1, z0, z1, c.y_face, z1 - 70)
+        else:  # a single door hinges on the outer side, its handle towards the middle
+            if abs(middle) < 1.0:
                 symmetric = False  # a single door in the middle has its handle on one side
-            _door(d, a, look, b0, b1, z0, z1, c.y_face, hinge, handle, z1 - 70)
+            _door(a, front, b0, b1, z0, z1, c.y_face, "left" if middle < 1.0 else "right", z1 - 70)
     return a.program(MIRROR_X if symmetric else NO_SYMMETRY, "sideboard")
 
 
@@ -272,17 +289,18 @@ def bookcase(d):
         x = 0.0 if d.chance(0.6) else d.mm(-w * 0.2, w * 0.2)
         symmetric = abs(x) < 1.0
         _dividers(a, c, [x], c.z_floor, c.z_ceiling)
-    if d.chance(0.3):  # doors on the lowest bay
-        look, handle, _, _ = _front_style(d)
-        z_door_top = levels[0] + c.t + GAP
-        _door_pair(d, a, look, -w / 2 + GAP, w / 2 - GAP, c.z_floor - c.t + GAP, z_door_top, c.y_face, handle, z_door_top - 60)
+    doors = d.chance(0.3)
+    if doors:  # doors on the lowest bay
+        z_door_top = levels[0] + c.t
+        _door_pair(a, _front_style(d), -w / 2 + GAP, w / 2 - GAP, c.z_floor - c.t + GAP, z_door_top, c.y_face, z_door_top - 60)
     _shelves(a, c, levels, -c.x_in, c.x_in)
-    if d.chance(0.35):  # a face frame: two stiles and a top rail proud of the carcass front
+    if not doors and d.chance(0.4):  # a face frame: two stiles and a top rail proud of the carcass front
         fw, ft = d.mm(35, 60), 18.0
         y0, y1 = c.y_face - ft, c.y_face + OV
-        for sd in (-1, 1):
-            a.add("frame", sk.box(sd * w / 2 - (fw if sd > 0 else 0), sd * w / 2 + (0 if sd > 0 else fw), y0, y1, c.z_floor - c.t, c.z_ceiling))
-        rail = sk.arched(w - 2 * fw + 2 * OV, d.mm(60, 100), 0.0, 0.0, c.z_ceiling - 100, bottom_rise=d.mm(0, 40))
+        for x0, x1 in ((-w / 2, -w / 2 + fw), (w / 2 - fw, w / 2)):
+            a.add("frame", sk.box(x0, x1, y0, y1, c.z_floor - c.t, c.z_ceiling))
+        rh = d.mm(60, 100)
+        rail = sk.arched(w - 2 * fw + 2 * OV, rh, 0.0, 0.0, c.z_ceiling - rh, bottom_rise=d.mm(0, 40))
         a.add("frame", sk.ext(sk.frontal(0, y1, 0), rail, sk.one(ft + OV)))
     return a.program(MIRROR_X if symmetric else NO_SYMMETRY, "bookcase")
 

@@ -103,8 +103,9 @@ def _legged(d, style, shape, w, depth, h, t):
     rx, ry = _leg_positions(shape, w, depth, inset, s)
     xs = (-rx, 0.0, rx) if six else (-rx, rx)
     for x in xs:
-        for y in (-ry, ry):
-            a.add("leg", *mb.leg(kind, x, y, 0.0, zt + OV, s))
+        for y in (-ry, ry):  # under a round top the legs turn with their angle: exact 4-fold copies
+            yaw = math.degrees(math.atan2(y, x)) if round_top else 0.0
+            a.add("leg", *mb.leg(kind, x, y, 0.0, zt + OV, s, yaw))
     symmetry = rotational(4) if round_top else MIRROR_X
     if round_top and d.chance(0.6):  # a ring apron under a round top keeps the 4-fold symmetry
         r_ring, ring_t, ring_h = math.hypot(rx, ry), s * 0.6, d.mm(60, 100)  # never tangent to a leg
@@ -149,8 +150,8 @@ def _apron_drawers(d, a, rx, ry, ta, bottom, zt):
 def _tripod(d, a, diameter, zt, s, kind):
     r = diameter / 2 * 0.6
     for k in range(3):
-        yaw = math.radians(90.0 + 120.0 * k)
-        a.add("leg", *mb.leg(kind, r * math.cos(yaw), r * math.sin(yaw), 0.0, zt + OV, s))
+        yaw = 90.0 + 120.0 * k
+        a.add("leg", *mb.leg(kind, r * math.cos(math.radians(yaw)), r * math.sin(math.radians(yaw)), 0.0, zt + OV, s, yaw))
     if d.chance(0.5):
         a.add("shelf", sk.ext(sk.horizontal(0, 0, d.mm(120, 250)), sk.circle(r + s / 4), sk.one(d.mm(15, 22))))
     return a.program(rotational(3), "side")
@@ -188,13 +189,14 @@ def desk(d):
     a = Assembly("table")
     w, depth, h, t = d.mm(1000, 1700), d.mm(550, 800), d.mm(720, 770), d.mm(22, 40)
     shape = d.pick(("rect", "rounded"))
-    grommet = []
-    if d.chance(0.4):
-        grommet = [sk.ext(sk.horizontal(w / 2 - d.mm(120, 250), depth / 2 - 70, h - t - 1), sk.circle(d.mm(25, 40)), sk.one(t + 2), "cut")]
-    _top(d, a, shape, w, depth, h, t, grommet)
-    zt = h - t
     pw = d.mm(380, 460)
     double = w > 1300 and d.chance(0.4)
+    grommet = []
+    if d.chance(0.4):  # a cable grommet: in the middle of a symmetric desk, else near one end
+        x = 0.0 if double else w / 2 - d.mm(120, 250)
+        grommet = [sk.ext(sk.horizontal(x, depth / 2 - 70, h - t - 1), sk.circle(d.mm(25, 40)), sk.one(t + 2), "cut")]
+    _top(d, a, shape, w, depth, h, t, grommet)
+    zt = h - t
     plinth = d.mm(0, 80)
     n = d.randint(2, 4)
     pull = d.pick(mb.PULLS)
@@ -270,9 +272,9 @@ def pedestal(d):
     _top(d, a, shape, w, depth, h, t)
     zt = h - t
     col_r = d.mm(35, 80)
-    square_col = not double and d.chance(0.25)
     base = d.pick(("disc", "feet"))
     n = d.pick((3, 4)) if base == "feet" and not double else 4
+    square_col = not double and n == 4 and d.chance(0.25)
     reach, fh = d.mm(min(250, depth * 0.3), min(400, depth * 0.45)), d.mm(40, 70)
     foot = sk.polygon([(0, 0), (reach, 0), (reach, fh * 0.4), (col_r, fh), (0, fh)])
     base_r, base_t = d.mm(min(200, depth * 0.25), min(350, depth * 0.42)), d.mm(20, 45)
