@@ -102,10 +102,9 @@ def test_the_declared_symmetry_holds_exactly(drawn, category):
 def test_objects_stand_on_the_floor_centred_in_real_sizes(drawn, category, height):
     for style, prog in drawn[category]:
         lo, hi = program.bounding_box(prog)
-        assert -3.0 < lo[2] < 1.0, style  # on the floor (a splayed leg's tilted end may dip a little)
+        assert lo[2] == pytest.approx(0.0, abs=1e-6), style
         assert height[0] <= hi[2] <= height[1], (style, hi[2])
-        for i in (0, 1):
-            assert abs(lo[i] + hi[i]) < 0.25 * (hi[i] - lo[i]), (style, lo, hi)  # footprint about the origin
+        assert lo[0] + hi[0] == pytest.approx(0.0, abs=1e-6) and lo[1] + hi[1] == pytest.approx(0.0, abs=1e-6)
 
 
 def _centre(part):
@@ -128,9 +127,7 @@ def test_repeated_legs_share_one_profile_and_spokes_are_exact_rotations(drawn):
     for category in ("chair", "table"):
         for style, prog in drawn[category]:
             legs = [p for p in prog.parts if p.label == "leg"]
-            profiles = {program.dumps(program.Program(category, (program.Part("leg", 0, tuple(
-                e.__class__(program.Plane(), e.profile, e.extent, e.operation) for e in p.extrusions)),)))
-                for p in legs}
+            profiles = {tuple((e.profile, e.extent, e.operation) for e in p.extrusions) for p in legs}
             assert len(profiles) <= 1, style
     spoked = [prog for style, prog in drawn["chair"] if style == "office"]
     assert spoked
@@ -150,9 +147,10 @@ def test_sketch_loops_are_counter_clockwise_and_closed():
         ext = sketch.ext(sketch.horizontal(), loop, sketch.one(5))
         program.validate(program.Program("chair", (program.Part("seat", 0, (ext,)),)))
         assert planar.signed_area(loop.polygon()) > 0
-    oval = sketch.oval(300, 120)
-    xs, ys = zip(*oval.polygon())
-    assert max(xs) - min(xs) == pytest.approx(300, abs=0.5) and max(ys) - min(ys) == pytest.approx(120, abs=0.5)
+    oval = sketch.oval(300, 120)  # its end arcs and side arcs peak on the axes at the requested size
+    (start, end), top = [(s, c) for s, c in oval.segments()][0], [(s, c) for s, c in oval.segments()][1]
+    assert planar.arc_mid(start, end.end, end.sweep) == pytest.approx((150.0, 0.0))
+    assert planar.arc_mid(top[0], top[1].end, top[1].sweep) == pytest.approx((0.0, 60.0))
     assert sketch.arched(2000, 100, 5).curves[2] == program.Line((-1000.0, 100.0))  # too flat for an arc
 
 

@@ -4,7 +4,6 @@ Every malformed program must be rejected with its path-qualified reason, by the 
 by `img2cad validate` and by `img2cad build` (non-zero exit, nothing written).
 """
 
-import copy
 import glob
 import json
 import math

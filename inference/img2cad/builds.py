@@ -12,6 +12,7 @@ import sys
 from freecad_img2cad import program
 
 from . import sandbox
+from .clitools import make_output_dir
 
 
 def main(args):
@@ -24,10 +25,7 @@ def main(args):
     if not (math.isfinite(args.timeout) and args.timeout > 0):
         print("error: --timeout: must be a positive number of seconds, got %g" % args.timeout, file=sys.stderr)
         return 2
-    try:
-        os.makedirs(args.out, exist_ok=True)
-    except OSError as e:
-        print("error: %s: cannot create the output folder (%s)" % (args.out, e.strerror or e), file=sys.stderr)
+    if not make_output_dir(args.out):
         return 1
     failed, stems = 0, {}
     for path in args.programs:

@@ -10,18 +10,12 @@ import sys
 
 
 def _validate(args):
-    from freecad_img2cad import program
+    from .clitools import load_programs
 
-    failed = 0
-    for path in args.programs:
-        try:
-            prog = program.load(path)
-        except program.ProgramError as e:
-            print("error: %s" % e, file=sys.stderr)
-            failed += 1
-            continue
+    loaded = load_programs(args.programs)
+    for path, prog in loaded:
         print("%s: ok (%s, %d parts)" % (path, prog.category, len(prog.parts)))
-    return 1 if failed else 0
+    return 0 if len(loaded) == len(args.programs) else 1
 
 
 def _build(args):

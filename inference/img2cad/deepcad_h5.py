@@ -24,6 +24,8 @@ import numpy as np
 from freecad_img2cad import deepcad, files, program
 from freecad_img2cad.program import ProgramError, Symmetry
 
+from .clitools import make_output_dir
+
 H5_NAME = "cad.h5"
 _DERIVED_SUFFIXES = ("_bbox", "_axis_aligned_bbox")
 _MAX_DATASETS = 3 * program.MAX_PARTS + 1
@@ -154,10 +156,7 @@ def main(args):
     else:
         jobs = [(path, os.path.join(args.out, program.stem(path), H5_NAME)) for path in args.programs]
         convert = _export_one
-    try:
-        os.makedirs(args.out, exist_ok=True)
-    except OSError as e:
-        print("error: cannot create %s (%s)" % (args.out, e.strerror or e), file=sys.stderr)
+    if not make_output_dir(args.out):
         return 1
     failed, written = 0, {}
     for source, target in jobs:

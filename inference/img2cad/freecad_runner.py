@@ -16,7 +16,8 @@ import tempfile
 import zipfile
 
 import freecad_img2cad
-from freecad_img2cad import program
+
+from .clitools import load_programs
 
 # Where freecad_img2cad lives; freecadcmd imports it from here and then forgets the folder,
 # so FreeCAD's Python never sees anything else that may sit beside it (a venv's site-packages).
@@ -33,15 +34,8 @@ def main(args):
         print("error: FreeCADCmd not found (looked for %s); install FreeCAD or pass --freecadcmd EXE"
               % (args.freecadcmd or "freecadcmd, FreeCADCmd on PATH"), file=sys.stderr)
         return 2
-    valid, failed = [], 0
-    for path in args.programs:
-        try:
-            program.load(path)
-        except program.ProgramError as e:
-            print("error: %s" % e, file=sys.stderr)
-            failed += 1
-            continue
-        valid.append(path)
+    valid = [path for path, _ in load_programs(args.programs)]
+    failed = len(args.programs) - len(valid)
     if valid:
         try:
             results, problem = run_batch(exe, valid, args.out, args.timeout)

@@ -5,20 +5,15 @@ With several programs each text is preceded by a `==> PATH <==` line (as `head` 
 
 import sys
 
-from freecad_img2cad import program, structure
+from freecad_img2cad import structure
+
+from .clitools import load_programs
 
 
 def main(args):
-    failed = shown = 0
-    for path in args.programs:
-        try:
-            prog = program.load(path)
-        except program.ProgramError as e:
-            print("error: %s" % e, file=sys.stderr)
-            failed += 1
-            continue
+    loaded = load_programs(args.programs)
+    for shown, (path, prog) in enumerate(loaded):
         if len(args.programs) > 1:
             sys.stdout.write("%s==> %s <==\n" % ("\n" if shown else "", path))
         sys.stdout.write(structure.to_text(structure.structure_of(prog)))
-        shown += 1
-    return 1 if failed else 0
+    return 0 if len(loaded) == len(args.programs) else 1

@@ -6,6 +6,7 @@ come out numbered the way the generator placed them.
 
 import random
 
+from freecad_img2cad import program
 from freecad_img2cad.program import Part, Program, Symmetry
 
 NO_SYMMETRY = Symmetry()
@@ -46,4 +47,10 @@ class Assembly:
         self.parts.append(Part(label, instance, tuple(extrusions)))
 
     def program(self, symmetry, style):
-        return Program(self.category, tuple(self.parts), symmetry, {"note": "procedural %s: %s" % (self.category, style)})
+        """The Program in the object frame: footprint centred on the origin, standing on z = 0."""
+        prog = Program(self.category, tuple(self.parts), symmetry, {"note": "procedural %s: %s" % (self.category, style)})
+        lo, hi = program.bounding_box(prog)
+        shift = (-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2])
+        if max(abs(v) for v in shift) < 1e-6:
+            return prog
+        return program.transformed(prog, translation=shift)

@@ -295,7 +295,8 @@ def _office_back(d, a, h, depth, z_mech, headrest):
     th = d.mm(25, 60)
     y_back = depth / 2 + d.mm(10, 40) + th / 2
     plane = sk.frontal(0, y_back, h, tilt)
-    lift, bh, bw = d.mm(60, 150), d.mm(350, 600), d.mm(380, 480)
+    lift, bw = d.mm(60, 150), d.mm(380, 480)
+    bh = d.mm(350, max(360.0, min(600.0, (1050 if headrest else 1250) - h - lift)))  # tops out at 1.3 m
     shape = d.pick(("rounded", "oval", "arched"))
     if shape == "oval":
         outline = sk.oval(bw, bh, 0.0, lift + bh / 2)

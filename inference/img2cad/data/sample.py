@@ -74,8 +74,9 @@ def valid_object(category, seed):
     """(attempt, style, program, part mesh, rejection reasons) of the first draw that builds."""
     rejected = []
     for attempt in range(MAX_ATTEMPTS):
-        style, prog = draw_program(category, seed if attempt == 0 else derived_seed(seed, attempt))
+        style = "?"
         try:
+            style, prog = draw_program(category, seed if attempt == 0 else derived_seed(seed, attempt))
             built = kernel.build(prog)
             problem = "; ".join(built.warnings) if built.warnings else None
             part_mesh = None if problem else meshes.tessellate(built)
