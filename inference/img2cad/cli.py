@@ -97,6 +97,11 @@ def parser():
     gen.add_argument("--views", type=int, default=2, help="renders per object: the frontal view plus N-1 arbitrary views")
     gen.add_argument("--size", type=int, default=512, help="render size in pixels")
     g.set_defaults(run=_data)
+
+    # Subcommands of later stages register below, each in its own block:
+    # [stage 1: train structure]
+    # [stage 2: train assembler]
+    # [server: serve, predict, convert]
     return p
 
 

@@ -10,6 +10,7 @@ import shutil
 import sys
 import time
 
+from .. import clitools
 from . import dataset, sample
 
 LOCK_FILE = ".generate.lock"
@@ -22,8 +23,9 @@ def main(args):
         return 2
     root = args.out
     settings = {"category": args.category, "seed": args.seed, "views": args.views, "size": args.size, "points": sample.POINTS}
+    if not clitools.make_output_dir(root):
+        return 1
     try:
-        os.makedirs(root, exist_ok=True)
         with _Lock(root):
             return _generate(root, settings, args.n, args.workers)
     except (dataset.DatasetError, OSError) as e:

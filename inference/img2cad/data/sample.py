@@ -61,10 +61,14 @@ def object_seed(category, seed, index):
     return derived_seed("object", category, seed, index)
 
 
-def draw_program(category, seed):
-    """(style, program) straight from the generator: valid as a program, not yet built."""
+def _check_category(category):
     if category not in GENERATORS:
         raise ValueError("unknown category %r (expected one of: %s)" % (category, ", ".join(GENERATORS)))
+
+
+def draw_program(category, seed):
+    """(style, program) straight from the generator: valid as a program, not yet built."""
+    _check_category(category)
     style, prog = GENERATORS[category](Dice(seed))
     program.validate(prog)
     return style, prog
@@ -72,9 +76,10 @@ def draw_program(category, seed):
 
 def valid_object(category, seed):
     """(attempt, style, program, part mesh, rejection reasons) of the first draw that builds."""
+    _check_category(category)
     rejected = []
     for attempt in range(MAX_ATTEMPTS):
-        style = "?"
+        style = "not drawn"
         try:
             style, prog = draw_program(category, seed if attempt == 0 else derived_seed(seed, attempt))
             built = kernel.build(prog)
