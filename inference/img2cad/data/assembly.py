@@ -4,6 +4,7 @@ Instance indices count per label in the order parts are added, so `leg_0 … leg
 come out numbered the way the generator placed them.
 """
 
+import dataclasses
 import random
 
 from freecad_img2cad import program
@@ -53,4 +54,16 @@ class Assembly:
         shift = (-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2])
         if max(abs(v) for v in shift) < 1e-6:
             return prog
-        return program.transformed(prog, translation=shift)
+        return _translated(prog, shift)
+
+
+def _translated(prog, shift):
+    """The program moved by `shift`: only plane origins move (cheaper than program.transformed)."""
+    def moved(point):
+        return tuple(point[i] + shift[i] for i in range(3))
+
+    parts = tuple(Part(p.label, p.instance, tuple(
+        dataclasses.replace(e, plane=dataclasses.replace(e.plane, origin=moved(e.plane.origin))) for e in p.extrusions))
+        for p in prog.parts)
+    symmetry = dataclasses.replace(prog.symmetry, origin=moved(prog.symmetry.origin))
+    return Program(prog.category, parts, symmetry, prog.metadata)

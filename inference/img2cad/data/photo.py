@@ -111,18 +111,19 @@ def degrade(rng, image):
     info = {}
     gain = rng.uniform(0.9, 1.1, 3) * rng.uniform(0.8, 1.2)
     gamma = rng.uniform(0.8, 1.25)
-    image = np.clip(image * gain.astype(np.float32), 0.0, 1.0) ** np.float32(gamma)
     info["gain"] = [round(float(g), 3) for g in gain]
     info["gamma"] = round(float(gamma), 3)
+    out = (np.clip(image * gain.astype(np.float32), 0.0, 1.0) * np.float32(255.0) + np.float32(0.5)).astype(np.uint8)
+    out = cv2.LUT(out, ((np.arange(256) / 255.0) ** gamma * 255.0 + 0.5).astype(np.uint8))
     if rng.random() < 0.4:
         sigma = rng.uniform(0.3, 1.5)
-        image = cv2.GaussianBlur(image, (0, 0), sigma)
+        out = cv2.GaussianBlur(out, (0, 0), sigma)
         info["blur"] = round(float(sigma), 3)
     if rng.random() < 0.7:
         sigma = rng.uniform(0.002, 0.03)
-        image = image + rng.normal(0.0, sigma, image.shape).astype(np.float32)
+        noise = rng.standard_normal(out.shape, dtype=np.float32) * np.float32(sigma * 255.0)
+        out = np.clip(out + noise, 0.0, 255.0).astype(np.uint8)
         info["noise"] = round(float(sigma), 4)
-    out = (np.clip(image, 0.0, 1.0) * np.float32(255.0) + np.float32(0.5)).astype(np.uint8)
     if rng.random() < 0.6:
         quality = int(rng.integers(35, 90))
         ok, data = cv2.imencode(".jpg", out[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, quality])
