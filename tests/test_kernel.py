@@ -318,11 +318,29 @@ def test_sandbox_kernel_error_keeps_its_path_and_writes_nothing(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_sandbox_timeout_kills_the_build_and_writes_nothing(tmp_path):
-    p = prog(("top", [ext(rect(0, 0, 10, 10), 5.0)]))
-    with pytest.raises(sandbox.BuildError, match=r"^build timed out after 0\.05 s and was killed$"):
-        sandbox.build_files(p, ["stl"], str(tmp_path), "x", timeout=0.05)
-    assert os.listdir(tmp_path) == []
+def test_sandbox_timeout_kills_the_build_writes_nothing_and_the_worker_recovers(tmp_path):
+    slow = program.load(os.path.join(EXAMPLES, "office_chair.img2cad.json"))  # ~1 s to build and render
+    quick = prog(("top", [ext(rect(0, 0, 10, 10), 5.0)]))
+    with sandbox.Worker() as worker:
+        assert worker.build_files(quick, ["stl"], str(tmp_path), "warm", timeout=120)["solids"] == 1
+        with pytest.raises(sandbox.BuildError, match=r"^build timed out after 0\.05 s and was killed$"):
+            worker.build_files(slow, ["stl", "step", "png"], str(tmp_path), "x", timeout=0.05)
+        assert sorted(os.listdir(tmp_path)) == ["warm.stl"]
+        assert worker.build_files(quick, ["stl"], str(tmp_path), "again", timeout=120)["solids"] == 1
+    assert sorted(os.listdir(tmp_path)) == ["again.stl", "warm.stl"]
+
+
+def test_a_warm_worker_keeps_its_child_between_builds(tmp_path):
+    quick = prog(("top", [ext(rect(0, 0, 10, 10), 5.0)]))
+    bad = prog(("top", [ext(rect(0, 0, 10, 10), 5.0), ext(rect(-1, -1, 11, 11), 7.0, "cut", origin=(0, 0, -1))]))
+    with sandbox.Worker() as worker:
+        worker.build_files(quick, ["stl"], str(tmp_path), "a", timeout=120)
+        pid = worker.child.pid
+        with pytest.raises(sandbox.BuildError, match="removes the whole part"):
+            worker.build_files(bad, ["stl"], str(tmp_path), "b", timeout=120)
+        worker.build_files(quick, ["stl"], str(tmp_path), "c", timeout=120)
+        assert worker.child.pid == pid
+    assert sorted(os.listdir(tmp_path)) == ["a.stl", "c.stl"]
 
 
 def test_sandbox_reports_a_crashing_child(tmp_path):

@@ -28,13 +28,14 @@ def main(args):
     if not make_output_dir(args.out):
         return 1
     failed, stems = 0, {}
-    for path in args.programs:
-        if not _build_one(path, formats, args, stems):
-            failed += 1
+    with sandbox.Worker() as worker:
+        for path in args.programs:
+            if not _build_one(worker, path, formats, args, stems):
+                failed += 1
     return 1 if failed else 0
 
 
-def _build_one(path, formats, args, stems):
+def _build_one(worker, path, formats, args, stems):
     """Build one input and print its summary or its error; True on success."""
     stem = program.stem(path)
     if stem in stems:
@@ -47,7 +48,7 @@ def _build_one(path, formats, args, stems):
         print("error: %s" % e, file=sys.stderr)
         return False
     try:
-        summary = sandbox.build_files(prog, formats, args.out, stem, args.timeout)
+        summary = worker.build_files(prog, formats, args.out, stem, args.timeout)
     except (program.ProgramError, OSError) as e:
         print("error: %s: %s" % (path, e), file=sys.stderr)
         return False
