@@ -5,8 +5,9 @@
 Each stage is timed separately, median of N runs in this process: build (every
 part's extrusions and booleans, the union, validity and volume checks), mesh
 (tessellation with part ids and weld, after dropping the cached triangulation), STL / STEP writing, PNG render (a new
-offscreen plotter each time). The last column is a whole sandboxed build
-(child process start, imports, build, STL + STEP), median of M runs.
+offscreen plotter each time). The sandbox columns are a whole sandboxed build
+(STL + STEP) in a fresh child (process start and imports included, median of M runs)
+and in one warm `sandbox.Worker` child (median of N runs).
 """
 
 import argparse
@@ -42,7 +43,7 @@ def remeshed(built):
     return meshes.tessellate(built)
 
 
-def bench(path, runs, sandbox_runs, folder):
+def bench(path, runs, sandbox_runs, folder, worker):
     prog = program.load(path)
     stem = program.stem(path)
     built = kernel.build(prog)
@@ -59,6 +60,7 @@ def bench(path, runs, sandbox_runs, folder):
         "png": median_seconds(lambda: render.render_png(part_mesh, os.path.join(folder, stem + ".png")), runs),
         "sandbox": median_seconds(
             lambda: sandbox.build_files(prog, ["stl", "step"], folder, stem, timeout=120), sandbox_runs),
+        "warm": median_seconds(lambda: worker.build_files(prog, ["stl", "step"], folder, stem, timeout=120), runs),
     }
     return row
 
@@ -71,13 +73,15 @@ def main():
     paths = sorted(glob.glob(os.path.join(REPO, "examples", "*" + program.SUFFIX)))
     with tempfile.TemporaryDirectory() as folder:
         render.render_image(meshes.tessellate(kernel.build(program.load(paths[0]))), (64, 64))  # GL warm-up
-        rows = [bench(p, args.runs, args.sandbox_runs, folder) for p in paths]
-    print("| example | parts | B-rep faces | triangles | build ms | mesh ms | STL ms | STEP ms | PNG ms | sandboxed STL+STEP s |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+        with sandbox.Worker() as worker:
+            rows = [bench(p, args.runs, args.sandbox_runs, folder, worker) for p in paths]
+    print("| example | parts | B-rep faces | triangles | build ms | mesh ms | STL ms | STEP ms | PNG ms "
+          "| fresh sandbox STL+STEP s | warm sandbox STL+STEP s | fresh / warm |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print("| %s | %d | %d | %d | %.0f | %.0f | %.1f | %.0f | %.0f | %.2f |" % (
+        print("| %s | %d | %d | %d | %.0f | %.0f | %.1f | %.0f | %.0f | %.2f | %.2f | %.1f× |" % (
             r["example"], r["parts"], r["faces"], r["triangles"], 1000 * r["build"], 1000 * r["mesh"],
-            1000 * r["stl"], 1000 * r["step"], 1000 * r["png"], r["sandbox"]))
+            1000 * r["stl"], 1000 * r["step"], 1000 * r["png"], r["sandbox"], r["warm"], r["sandbox"] / r["warm"]))
     print("\nmedian of %d runs (sandbox: %d), Python %s, %d CPU(s)"
           % (args.runs, args.sandbox_runs, sys.version.split()[0], os.cpu_count() or 0))
 
