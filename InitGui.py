@@ -12,7 +12,7 @@ class Img2CADWorkbench(Workbench):
     """Photo of furniture -> editable PartDesign model; the commands live in freecad_img2cad.commands."""
 
     MenuText = "Img2CAD"
-    ToolTip = "Build editable parametric furniture models from Img2CAD programs"
+    ToolTip = "Build editable parametric furniture models from photos and Img2CAD programs"
     from freecad_img2cad.resources import icon as _icon
     Icon = _icon("img2cad")
     del _icon
@@ -20,9 +20,12 @@ class Img2CADWorkbench(Workbench):
     def Initialize(self):
         from freecad_img2cad import commands
 
+        from freecad_img2cad import preferences
+
         commands.register()
-        self.appendToolbar("Img2CAD", list(commands.COMMANDS))
-        self.appendMenu("Img2CAD", list(commands.COMMANDS))
+        self.appendToolbar("Img2CAD", commands.TOOLBAR)
+        self.appendMenu("Img2CAD", commands.MENU)
+        FreeCADGui.addPreferencePage(preferences.UI_FILE, "Img2CAD")
 
 
 FreeCADGui.addWorkbench(Img2CADWorkbench())

@@ -101,7 +101,7 @@ def report_error(title, error):
     QtGui.QMessageBox.critical(FreeCADGui.getMainWindow(), title, "%s failed:\n\n%s" % (title, error))
 
 
-def _fit_view(doc):
+def fit_view(doc):
     import FreeCADGui
 
     gui_doc = FreeCADGui.getDocument(doc.Name)
@@ -151,7 +151,7 @@ class ImportProgramCommand(_Command):
                 FreeCAD.closeDocument(doc.Name)
             report_error(IMPORT_TRANSACTION, failure_text(path, e))
             return
-        _fit_view(doc)
+        fit_view(doc)
 
 
 class ExportProgramCommand(_Command):
@@ -192,7 +192,68 @@ class ExportStepCommand(_Command):
             report_error("Export STEP", failure_text(path, e))
 
 
-COMMANDS = {c.name: c for c in (ImportProgramCommand(), ExportProgramCommand(), ExportStepCommand())}
+class ImageToCADCommand(_Command):
+    name = "Img2CAD_ImageToCAD"
+    menu_text = "Image to CAD…"
+    tool_tip = "Photo of furniture -> candidates from the inference server -> an editable PartDesign model"
+
+    def IsActive(self):
+        import FreeCADGui
+
+        return FreeCADGui.Control.activeDialog() is False
+
+    def Activated(self):
+        from . import taskpanel
+
+        taskpanel.open_panel()
+
+
+class StartServerCommand(_Command):
+    name = "Img2CAD_StartServer"
+    menu_text = "Start inference server"
+    tool_tip = "Start the Img2CAD inference server with the Python interpreter set in the preferences"
+
+    def IsActive(self):
+        return True
+
+    def Activated(self):
+        from . import client, preferences
+
+        try:
+            connection, started = preferences.connect(start=True)
+        except (client.ConnectionFailed, ValueError) as e:
+            report_error(self.menu_text, e)
+            return
+        connection.close()
+        FreeCAD.Console.PrintMessage("Img2CAD server %s at %s\n" % (
+            "started" if started else "already running", connection.address))
+
+
+class StopServerCommand(_Command):
+    name = "Img2CAD_StopServer"
+    menu_text = "Stop inference server"
+    tool_tip = "Stop the running Img2CAD inference server (its models leave memory)"
+
+    def IsActive(self):
+        return True
+
+    def Activated(self):
+        from . import client, preferences
+
+        try:
+            connection, _ = preferences.connect(start=False)
+            with connection:
+                connection.call("shutdown", timeout=10)
+        except (client.ConnectionFailed, client.ServerError, ValueError) as e:
+            report_error(self.menu_text, e)
+            return
+        FreeCAD.Console.PrintMessage("Img2CAD server at %s stopped\n" % connection.address)
+
+
+COMMANDS = {c.name: c for c in (ImageToCADCommand(), ImportProgramCommand(), ExportProgramCommand(),
+                                ExportStepCommand(), StartServerCommand(), StopServerCommand())}
+TOOLBAR = ["Img2CAD_ImageToCAD", "Img2CAD_ImportProgram", "Img2CAD_ExportProgram", "Img2CAD_ExportStep"]
+MENU = TOOLBAR + ["Separator", "Img2CAD_StartServer", "Img2CAD_StopServer"]
 
 
 def register():

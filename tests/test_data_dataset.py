@@ -105,11 +105,14 @@ def test_a_rerun_keeps_what_exists_and_remakes_only_what_is_missing(made, capsys
     assert sample.TEMP_PREFIX + "left-by-a-crash" not in os.listdir(made)
 
 
-def test_other_settings_in_the_same_folder_are_refused(made, capsys):
+def test_other_settings_or_a_changed_generator_are_refused(made, capsys, monkeypatch):
     before = snapshot(made)
     assert run("--category", "chair", "-n", "5", "--out", made, "--seed", "4", "--views", "1", "--size", "64") == 1
     err = capsys.readouterr().err
     assert "dataset.json" in err and "views=2, not 1" in err
+    monkeypatch.setattr(sample, "GENERATOR_VERSION", sample.GENERATOR_VERSION + 1)
+    assert run("--category", "chair", "-n", "5", "--out", made, "--seed", "4", "--views", "2", "--size", "64") == 1
+    assert "generator=%d, not %d" % (sample.GENERATOR_VERSION - 1, sample.GENERATOR_VERSION) in capsys.readouterr().err
     assert snapshot(made) == before
 
 

@@ -100,8 +100,24 @@ def parser():
 
     # Subcommands of later stages register below, each in its own block:
     # [stage 1: train structure]
+    from .stage1 import commands as stage1_commands  # argparse only; torch loads when a command runs
+
+    t = sub.add_parser("train", help="train the models")
+    train_sub = t.add_subparsers(dest="model", required=True)
+    ts = train_sub.add_parser("structure", help="train the built-in structure predictor (stage 1) on generated data")
+    stage1_commands.add_train_arguments(ts)
+    ts.set_defaults(run=stage1_commands.main)
     # [stage 2: train assembler]
+    from .stage2 import commands as stage2_commands  # argparse only; torch loads when a command runs
+
+    stage2_commands.add_train_parser(train_sub)
+    ev = sub.add_parser("evaluate", help="benchmark the models on a generated dataset's test split")
+    evaluate_sub = ev.add_subparsers(dest="model", required=True)
+    stage2_commands.add_evaluate_parser(evaluate_sub)
     # [server: serve, predict, convert]
+    from .server import cli_parsers as server_parsers  # argparse only; the work loads when a command runs
+
+    server_parsers.add_parsers(sub)
     return p
 
 

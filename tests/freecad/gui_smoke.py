@@ -22,7 +22,8 @@ OUT = os.environ["IMG2CAD_SMOKE_OUT"]
 sys.path.insert(0, os.path.join(os.environ["IMG2CAD_REPO"], "tests", "freecad"))
 from test_img2cad_commands import CHAIR, program, split_by_cut, write_json  # noqa: E402
 
-COMMANDS = ("Img2CAD_ImportProgram", "Img2CAD_ExportProgram", "Img2CAD_ExportStep")
+COMMANDS = ("Img2CAD_ImageToCAD", "Img2CAD_ImportProgram", "Img2CAD_ExportProgram", "Img2CAD_ExportStep",
+            "Img2CAD_StartServer", "Img2CAD_StopServer")
 MIN_INK = 0.02  # fraction of the screenshot that must differ from the white background
 
 
@@ -81,7 +82,7 @@ def smoke():
     registered = set(FreeCADGui.listCommands())
     check(all(c in registered for c in COMMANDS), "commands registered: %s" % ", ".join(COMMANDS))
     toolbar = FreeCADGui.getMainWindow().findChild(QtGui.QToolBar, "Img2CAD")
-    check(toolbar is not None and len(toolbar.actions()) == len(COMMANDS), "Img2CAD toolbar has the commands")
+    check(toolbar is not None and len(toolbar.actions()) == len(commands.TOOLBAR), "Img2CAD toolbar has the commands")
 
     doc = FreeCAD.newDocument("smoke")
     chosen = []

@@ -86,7 +86,8 @@ class AddonFilesTest(unittest.TestCase):
 
     def test_every_command_icon_exists(self):
         self.assertEqual(sorted(commands.COMMANDS),
-                         ["Img2CAD_ExportProgram", "Img2CAD_ExportStep", "Img2CAD_ImportProgram"])
+                         ["Img2CAD_ExportProgram", "Img2CAD_ExportStep", "Img2CAD_ImageToCAD",
+                          "Img2CAD_ImportProgram", "Img2CAD_StartServer", "Img2CAD_StopServer"])
         for name, command in commands.COMMANDS.items():
             self.assertTrue(os.path.isfile(command.GetResources()["Pixmap"]), name)
 

@@ -22,7 +22,8 @@ def main(args):
         print("error: %s" % problem, file=sys.stderr)
         return 2
     root = args.out
-    settings = {"category": args.category, "seed": args.seed, "views": args.views, "size": args.size, "points": sample.POINTS}
+    settings = {"category": args.category, "seed": args.seed, "views": args.views, "size": args.size,
+                "points": sample.POINTS, "generator": sample.GENERATOR_VERSION}
     if not clitools.make_output_dir(root):
         return 1
     try:

@@ -1,8 +1,9 @@
 """A generated dataset on disk, and the `Record` interface every dataset is read through.
 
 Layout of DIR (one category per folder):
-    dataset.json         what was asked for (category, seed, views, size, points): a rerun with
-                         other settings is refused instead of mixing two datasets
+    dataset.json         what was asked for (category, seed, views, size, points) and the generator
+                         version: a rerun with other settings, or after the generator changed, is
+                         refused instead of mixing two datasets
     <id>/                one sample per folder, see sample.write; complete or absent
     manifest.json        every sample's summary and split, the split lists and the statistics
     statistics.json      the statistics alone
@@ -31,7 +32,7 @@ MANIFEST_FILE = "manifest.json"
 STATISTICS_FILE = "statistics.json"
 CONTACT_SHEET = "contact_sheet.jpg"
 SPLITS = (("train", 0.8), ("val", 0.1), ("test", 0.1))
-SETTINGS = ("category", "seed", "views", "size", "points")
+SETTINGS = ("category", "seed", "views", "size", "points", "generator")
 
 
 class DatasetError(ValueError):

@@ -6,6 +6,8 @@ are returned as a plain dict and stored with the view, so a dataset can be filte
 by them (e.g. only plain backgrounds).
 """
 
+import functools
+
 import cv2
 import numpy as np
 
@@ -16,11 +18,12 @@ def background(rng, size):
     """(H, W, 3) float32 image in [0, 1] and a description of it."""
     kind = BACKGROUNDS[rng.integers(len(BACKGROUNDS))]
     if kind == "plain":
-        image = np.ones((size, size, 3)) * _colour(rng)
+        image = np.empty((size, size, 3), np.float32)
+        image[:] = _colour(rng)
     elif kind == "gradient":
-        t = np.linspace(0.0, 1.0, size)[:, None, None]
-        image = (1 - t) * _colour(rng) + t * _colour(rng) * np.ones((size, size, 3))
-        image = image * _vignette(size, rng.uniform(0.0, 0.5))
+        top, bottom = _colour(rng), _colour(rng)
+        t = np.linspace(0.0, 1.0, size, dtype=np.float32)[:, None, None]
+        image = np.broadcast_to(top + (bottom - top) * t, (size, size, 3)) * _vignette(size, rng.uniform(0.0, 0.5))
     elif kind == "room":
         image = _room(rng, size)
     else:
@@ -32,21 +35,27 @@ def _colour(rng, lo=0.05, hi=1.0):
     """A random colour, biased towards the greys and muted tones of interiors."""
     grey = rng.uniform(lo, hi)
     tint = rng.normal(0.0, 0.08, 3)
-    return np.clip(grey + tint, 0.0, 1.0)
+    return np.clip(grey + tint, 0.0, 1.0).astype(np.float32)
 
 
 def _vignette(size, strength):
-    y, x = np.mgrid[0:size, 0:size] / (size - 1) - 0.5
-    return (1.0 - strength * (x * x + y * y) * 2.0)[..., None]
+    return 1.0 - np.float32(strength) * _radius2(size)
+
+
+@functools.lru_cache(maxsize=4)
+def _radius2(size):
+    """Twice the squared distance from the image centre, in image widths (0 … 1 at the corners)."""
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32) / (size - 1) - 0.5
+    return ((x * x + y * y) * 2.0)[..., None]
 
 
 def _room(rng, size):
     """A wall above a floor: a horizon line, a plank or tiled floor, framed shapes on the wall."""
     horizon = int(size * rng.uniform(0.35, 0.75))
     wall, floor = _colour(rng, 0.4, 0.95), _colour(rng, 0.15, 0.7)
-    image = np.empty((size, size, 3))
+    image = np.empty((size, size, 3), np.float32)
     image[:horizon] = wall
-    rows = np.arange(size - horizon)[:, None]
+    rows = np.arange(size - horizon, dtype=np.float32)[:, None]
     image[horizon:] = floor * (0.85 + 0.15 * rows / max(1, size - horizon))[..., None]
     period = int(rng.integers(size // 16, size // 5))
     if rng.random() < 0.5:  # planks or tile joints
@@ -65,7 +74,8 @@ def _room(rng, size):
 
 def _clutter(rng, size):
     """Out-of-focus shapes and colour blobs, like a busy room behind the subject."""
-    image = np.ones((size, size, 3)) * _colour(rng, 0.2, 0.9)
+    image = np.empty((size, size, 3), np.float32)
+    image[:] = _colour(rng, 0.2, 0.9)
     for _ in range(int(rng.integers(6, 20))):
         colour = tuple(float(c) for c in _colour(rng))
         centre = tuple(int(v) for v in rng.integers(0, size, 2))
@@ -75,7 +85,7 @@ def _clutter(rng, size):
         else:
             corner = tuple(int(v) for v in np.array(centre) + rng.integers(size // 20, size // 3, 2))
             cv2.rectangle(image, centre, corner, colour, -1)
-    noise = cv2.resize(rng.normal(0.0, 0.05, (size // 16, size // 16, 3)), (size, size), interpolation=cv2.INTER_CUBIC)
+    noise = cv2.resize(rng.normal(0.0, 0.05, (size // 16, size // 16, 3)).astype(np.float32), (size, size), interpolation=cv2.INTER_CUBIC)
     return soft_blur(image + noise, rng.uniform(3.0, 9.0))
 
 
@@ -92,18 +102,18 @@ def soft_blur(image, sigma):
 def composite(rng, rgba, size):
     """The object render (uint8 RGBA, transparent background) over a random background, with a soft
     shadow where it meets the ground. Returns (float image, mask, description)."""
-    alpha = rgba[..., 3:4].astype(np.float32) / 255.0
+    alpha = rgba[..., 3].astype(np.float32) * np.float32(1 / 255)
     mask = rgba[..., 3] >= 128
     image, info = background(rng, size)
     if rng.random() < 0.7:
         strength = rng.uniform(0.2, 0.5)
-        shadow = soft_blur(alpha[..., 0], size / rng.uniform(25.0, 60.0))
+        shadow = soft_blur(alpha, size / rng.uniform(25.0, 60.0))
         shift = int(size * rng.uniform(0.0, 0.03))
         shadow = np.roll(shadow, shift, axis=0)
-        image = image * (1.0 - strength * shadow[..., None])
+        image = image * (1.0 - np.float32(strength) * shadow[..., None])
         info["shadow"] = round(float(strength), 3)
-    image = alpha * rgba[..., :3].astype(np.float32) / 255.0 + (1.0 - alpha) * image
-    return image, mask, info
+    colour = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB).astype(np.float32) * np.float32(1 / 255)
+    return cv2.blendLinear(colour, image, alpha, 1.0 - alpha), mask, info
 
 
 def degrade(rng, image):
@@ -113,16 +123,19 @@ def degrade(rng, image):
     gamma = rng.uniform(0.8, 1.25)
     info["gain"] = [round(float(g), 3) for g in gain]
     info["gamma"] = round(float(gamma), 3)
-    out = (np.clip(image * gain.astype(np.float32), 0.0, 1.0) * np.float32(255.0) + np.float32(0.5)).astype(np.uint8)
-    out = cv2.LUT(out, ((np.arange(256) / 255.0) ** gamma * 255.0 + 0.5).astype(np.uint8))
+    levels = np.arange(256)[:, None] / 255.0
+    table = np.clip((np.clip(levels * gain, 0.0, 1.0) ** gamma) * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    out = cv2.LUT(cv2.convertScaleAbs(image, alpha=255.0), table[None])  # one look-up: gain, then gamma
     if rng.random() < 0.4:
         sigma = rng.uniform(0.3, 1.5)
         out = cv2.GaussianBlur(out, (0, 0), sigma)
         info["blur"] = round(float(sigma), 3)
     if rng.random() < 0.7:
         sigma = rng.uniform(0.002, 0.03)
-        noise = rng.standard_normal(out.shape, dtype=np.float32) * np.float32(sigma * 255.0)
-        out = np.clip(out + noise, 0.0, 255.0).astype(np.uint8)
+        cv2.setRNGSeed(int(rng.integers(2 ** 31)))  # OpenCV's fast generator, seeded from ours
+        noise = np.empty(out.shape, np.int16)
+        cv2.randn(noise, 0.0, sigma * 255.0)
+        out = np.clip(out + noise, 0, 255).astype(np.uint8)
         info["noise"] = round(float(sigma), 4)
     if rng.random() < 0.6:
         quality = int(rng.integers(35, 90))

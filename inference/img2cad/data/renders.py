@@ -181,7 +181,7 @@ class Renderer:
 
     def render(self, part_mesh, rng, views):
         """`views` Views of a meshes.PartMesh: the frontal one first, then arbitrary ones."""
-        materials = object_materials(rng, set(part_mesh.part_labels))
+        materials = object_materials(rng, sorted(set(part_mesh.part_labels)))  # sorted: the same in every process
         actors = self._add_meshes(part_mesh, materials)
         try:
             vertices = part_mesh.mesh.vertices

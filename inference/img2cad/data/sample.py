@@ -23,6 +23,7 @@ from . import chairs, renders, storage, tables
 from .assembly import Dice
 
 GENERATORS = {"chair": chairs.generate, "table": tables.generate, "storagefurniture": storage.generate}
+GENERATOR_VERSION = 1  # bump whenever a change alters what a (category, seed) generates
 MAX_ATTEMPTS = 25
 POINTS = 10000
 JPEG_QUALITY = 95
@@ -74,6 +75,10 @@ def draw_program(category, seed):
     return style, prog
 
 
+def _drawn(category, seed):
+    return GENERATORS[category](Dice(seed))  # kernel.build validates it
+
+
 def valid_object(category, seed):
     """(attempt, style, program, part mesh, rejection reasons) of the first draw that builds."""
     _check_category(category)
@@ -81,7 +86,7 @@ def valid_object(category, seed):
     for attempt in range(MAX_ATTEMPTS):
         style = "not drawn"
         try:
-            style, prog = draw_program(category, seed if attempt == 0 else derived_seed(seed, attempt))
+            style, prog = _drawn(category, seed if attempt == 0 else derived_seed(seed, attempt))
             built = kernel.build(prog)
             problem = "; ".join(built.warnings) if built.warnings else None
             part_mesh = None if problem else meshes.tessellate(built)

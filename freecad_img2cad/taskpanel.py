@@ -1,0 +1,310 @@
+"""The *Image to CAD…* task panel: choose a photo, ask the inference server for candidates
+(in a worker thread, with progress and Cancel, so the GUI never freezes), look at each
+candidate's thumbnail and at the model drawn over the photo, and build the chosen one as an
+editable PartDesign model in one undo step.
+"""
+
+import base64
+import os
+
+import FreeCAD
+import FreeCADGui
+from PySide import QtCore, QtGui
+
+from . import client, commands, preferences, program
+
+CATEGORIES = ("auto",) + program.CATEGORIES
+IMAGE_FILTER = "Images (*.jpg *.jpeg *.png *.webp *.bmp *.tif *.tiff)"
+PREVIEW_SIDE = 240
+THUMBNAIL_SIZE = QtCore.QSize(128, 96)
+STATUS_TIMEOUT = 1.0  # s: the status check runs on the GUI thread, so it must be quick
+
+
+class PredictWorker(QtCore.QObject):
+    """Runs one blocking `predict` call on its QThread; reports through queued signals."""
+
+    progress = QtCore.Signal(float, str)
+    finished = QtCore.Signal(object)
+    failed = QtCore.Signal(str)
+
+    def __init__(self, params):
+        QtCore.QObject.__init__(self)
+        self.params = params
+        self.connection = None
+        self.cancelled = False
+
+    def run(self):
+        try:
+            self.connection, _ = preferences.connect(start=True)
+            if self.cancelled:
+                raise client.ConnectionFailed("request cancelled")
+            self.finished.emit(self.connection.call("predict", self.params, progress=self._progress))
+        except (client.ConnectionFailed, client.ServerError, ValueError) as e:
+            self.failed.emit(str(e))
+        except Exception as e:  # a bug: still end the request in the panel, not in a dead thread
+            self.failed.emit("internal error: %s: %s" % (type(e).__name__, e))
+        finally:
+            if self.connection is not None:
+                self.connection.close()
+
+    def _progress(self, params):
+        text = "%s %s" % (params.get("stage", ""), params.get("message", ""))
+        self.progress.emit(float(params.get("fraction", 0.0)), text.strip())
+
+    def cancel(self):
+        """From the GUI thread: break the connection; the server cancels the request."""
+        self.cancelled = True
+        if self.connection is not None:
+            self.connection.abort()
+
+
+class ImageToCADPanel:
+    def __init__(self, image=""):
+        self.reply = None
+        self.thread = self.worker = None
+        self.form = QtGui.QWidget()
+        self.form.setWindowTitle("Image to CAD")
+        layout = QtGui.QVBoxLayout(self.form)
+        layout.addWidget(self._image_group())
+        layout.addWidget(self._options_group())
+        layout.addWidget(self._run_group())
+        layout.addWidget(self._result_group())
+        self.set_image(image)
+        self.refresh_status()
+
+    # ---------------------------------------------------------------- widgets
+
+    def _image_group(self):
+        group = QtGui.QGroupBox("Photo")
+        grid = QtGui.QGridLayout(group)
+        self.image_edit = QtGui.QLineEdit()
+        self.image_edit.editingFinished.connect(lambda: self.set_image(self.image_edit.text()))
+        browse = QtGui.QPushButton("Browse…")
+        browse.clicked.connect(self.choose_image)
+        self.preview = QtGui.QLabel("no photo chosen")
+        self.preview.setAlignment(QtCore.Qt.AlignCenter)
+        self.preview.setMinimumHeight(PREVIEW_SIDE // 2)
+        grid.addWidget(self.image_edit, 0, 0)
+        grid.addWidget(browse, 0, 1)
+        grid.addWidget(self.preview, 1, 0, 1, 2)
+        return group
+
+    def _options_group(self):
+        group = QtGui.QGroupBox("Options")
+        form = QtGui.QFormLayout(group)
+        self.category = QtGui.QComboBox()
+        self.category.addItems(list(CATEGORIES))
+        self.candidates = QtGui.QSpinBox()
+        self.candidates.setRange(1, 8)
+        self.candidates.setValue(3)
+        self.guidance = QtGui.QCheckBox("symmetry guidance")
+        self.guidance.setChecked(True)
+        self.known = QtGui.QLineEdit()
+        self.known.setPlaceholderText("optional, e.g. seat height 450 mm")
+        form.addRow("Category", self.category)
+        form.addRow("Candidates", self.candidates)
+        form.addRow("", self.guidance)
+        form.addRow("Known dimension", self.known)
+        return group
+
+    def _run_group(self):
+        group = QtGui.QGroupBox("Server")
+        grid = QtGui.QGridLayout(group)
+        self.status = QtGui.QLabel()
+        self.status.setWordWrap(True)
+        self.predict_button = QtGui.QPushButton("Predict")
+        self.predict_button.clicked.connect(self.start)
+        self.cancel_button = QtGui.QPushButton("Cancel")
+        self.cancel_button.setEnabled(False)
+        self.cancel_button.clicked.connect(self.cancel)
+        self.progress = QtGui.QProgressBar()
+        self.progress.setRange(0, 100)
+        self.progress_text = QtGui.QLabel()
+        grid.addWidget(self.status, 0, 0, 1, 2)
+        grid.addWidget(self.predict_button, 1, 0)
+        grid.addWidget(self.cancel_button, 1, 1)
+        grid.addWidget(self.progress, 2, 0, 1, 2)
+        grid.addWidget(self.progress_text, 3, 0, 1, 2)
+        return group
+
+    def _result_group(self):
+        group = QtGui.QGroupBox("Candidates (OK builds the selected one)")
+        box = QtGui.QVBoxLayout(group)
+        self.candidate_list = QtGui.QListWidget()
+        self.candidate_list.setViewMode(QtGui.QListView.IconMode)
+        self.candidate_list.setIconSize(THUMBNAIL_SIZE)
+        self.candidate_list.setFlow(QtGui.QListView.LeftToRight)
+        self.candidate_list.setFixedHeight(THUMBNAIL_SIZE.height() + 40)
+        self.candidate_list.currentRowChanged.connect(self.show_overlay)
+        self.overlay = QtGui.QLabel("the chosen model drawn over the photo appears here")
+        self.overlay.setAlignment(QtCore.Qt.AlignCenter)
+        self.overlay.setWordWrap(True)
+        box.addWidget(self.candidate_list)
+        box.addWidget(self.overlay)
+        return group
+
+    # ---------------------------------------------------------------- FreeCAD's task-panel interface
+
+    def getStandardButtons(self):
+        return int(QtGui.QDialogButtonBox.Ok | QtGui.QDialogButtonBox.Cancel)
+
+    def accept(self):
+        candidate = self.selected()
+        if candidate is None:
+            self.progress_text.setText("Predict first, then choose a candidate.")
+            return False
+        try:
+            self.build(candidate)
+        except commands.USER_ERRORS as e:
+            commands.report_error(commands.IMPORT_TRANSACTION, e)
+            return False
+        FreeCADGui.Control.closeDialog()
+        return True
+
+    def reject(self):
+        self.cancel()
+        FreeCADGui.Control.closeDialog()
+        return True
+
+    # ---------------------------------------------------------------- actions
+
+    def choose_image(self):
+        path = commands.choose_file("Choose a photo", IMAGE_FILTER)
+        if path:
+            self.set_image(path)
+
+    def set_image(self, path):
+        self.image_edit.setText(path)
+        pixmap = QtGui.QPixmap(path) if path else QtGui.QPixmap()
+        if pixmap.isNull():
+            self.preview.setText("cannot show %s" % path if path else "no photo chosen")
+            self.preview.setPixmap(QtGui.QPixmap())
+        else:
+            self.preview.setPixmap(pixmap.scaled(PREVIEW_SIDE, PREVIEW_SIDE, QtCore.Qt.KeepAspectRatio,
+                                                 QtCore.Qt.SmoothTransformation))
+
+    def refresh_status(self):
+        try:
+            connection, _ = preferences.connect(start=False, timeout=STATUS_TIMEOUT)
+            with connection:
+                health = connection.call("health", timeout=STATUS_TIMEOUT)
+            loaded = [stage for stage, state in health.get("models", {}).items() if state.get("loaded")]
+            self.status.setText("Server at %s: running; models loaded: %s" % (
+                connection.address, ", ".join(loaded) or "not yet (they load on the first request)"))
+        except (client.ConnectionFailed, client.ServerError, ValueError) as e:
+            python = preferences.settings()["PythonExecutable"] or "(no interpreter configured)"
+            self.status.setText("No server answers (%s). Predict starts one with %s." % (e, python))
+
+    def params(self):
+        params = {"image": os.path.abspath(self.image_edit.text()), "name": os.path.basename(self.image_edit.text()),
+                  "category": self.category.currentText(), "candidates": self.candidates.value(),
+                  "guidance": self.guidance.isChecked(), "formats": ["thumbnail", "overlay"]}
+        if self.known.text().strip():
+            params["known_dimension"] = self.known.text().strip()
+        return params
+
+    def start(self):
+        if not os.path.isfile(self.image_edit.text()):
+            self.progress_text.setText("Choose a photo first.")
+            return
+        self.cancel()
+        self.reply = None
+        self.candidate_list.clear()
+        self.worker = PredictWorker(self.params())
+        self.thread = QtCore.QThread()
+        self.worker.moveToThread(self.thread)
+        self.thread.started.connect(self.worker.run)
+        self.worker.progress.connect(self.on_progress)
+        self.worker.finished.connect(self.on_finished)
+        self.worker.failed.connect(self.on_failed)
+        self.worker.finished.connect(self.thread.quit)
+        self.worker.failed.connect(self.thread.quit)
+        self.predict_button.setEnabled(False)
+        self.cancel_button.setEnabled(True)
+        self.progress.setValue(0)
+        self.progress_text.setText("connecting…")
+        self.thread.start()
+
+    def cancel(self):
+        if self.worker is not None and self.thread is not None and self.thread.isRunning():
+            self.worker.cancel()
+            self.thread.quit()
+            self.thread.wait(5000)
+        self._idle()
+
+    def busy(self):
+        return self.thread is not None and self.thread.isRunning()
+
+    def _idle(self):
+        self.predict_button.setEnabled(True)
+        self.cancel_button.setEnabled(False)
+
+    def on_progress(self, fraction, text):
+        self.progress.setValue(round(100 * fraction))
+        self.progress_text.setText(text)
+
+    def on_finished(self, reply):
+        self._idle()
+        self.reply = reply
+        self.progress.setValue(100)
+        rejected = len(reply.get("rejected", ()))
+        self.progress_text.setText("%d candidate(s) in %.1f s%s" % (
+            len(reply["candidates"]), reply["seconds"]["total"], ", %d could not be built" % rejected if rejected else ""))
+        for number, candidate in enumerate(reply["candidates"], 1):
+            item = QtGui.QListWidgetItem(_icon(candidate.get("thumbnail")), "%d: %d parts" % (number, candidate["parts"]))
+            item.setToolTip("score %.3g, %s" % (candidate["score"], candidate["source"]))
+            self.candidate_list.addItem(item)
+        self.candidate_list.setCurrentRow(0)
+
+    def on_failed(self, message):
+        self._idle()
+        self.progress.setValue(0)
+        self.progress_text.setText("Failed: %s" % message)
+        FreeCAD.Console.PrintError("Image to CAD failed: %s\n" % message)
+
+    def selected(self):
+        row = self.candidate_list.currentRow()
+        if self.reply is None or not 0 <= row < len(self.reply["candidates"]):
+            return None
+        return self.reply["candidates"][row]
+
+    def show_overlay(self, row):
+        candidate = self.selected()
+        pixmap = _pixmap(candidate.get("overlay")) if candidate else QtGui.QPixmap()
+        if pixmap.isNull():
+            self.overlay.setText("no overlay for this candidate")
+        else:
+            self.overlay.setPixmap(pixmap.scaled(PREVIEW_SIDE, PREVIEW_SIDE, QtCore.Qt.KeepAspectRatio,
+                                                 QtCore.Qt.SmoothTransformation))
+
+    def build(self, candidate):
+        """Build `candidate` in the active document (a new one if none) as one undo step."""
+        prog = program.from_dict(candidate["program"])
+        doc = FreeCAD.ActiveDocument
+        if doc is None:
+            stem = program.stem(self.image_edit.text()) or "Img2CAD"
+            doc = FreeCAD.newDocument(stem, stem)
+        model = commands.build_program(doc, prog)
+        commands.fit_view(doc)
+        return model
+
+
+def _pixmap(encoded):
+    pixmap = QtGui.QPixmap()
+    if encoded:
+        pixmap.loadFromData(QtCore.QByteArray(base64.b64decode(encoded)), "PNG")
+    return pixmap
+
+
+def _icon(encoded):
+    return QtGui.QIcon(_pixmap(encoded))
+
+
+current = None  # the open panel: keeps its worker thread referenced while it runs; macros can drive it
+
+
+def open_panel(image=""):
+    global current
+    current = ImageToCADPanel(image)
+    FreeCADGui.Control.showDialog(current)
+    return current

@@ -1,0 +1,55 @@
+"""Options of `img2cad serve`, `predict` and `convert`. Light on purpose: img2cad.cli imports
+this for every command, and the work (numpy, opencv, the models) is imported only when one
+of these three runs."""
+
+import functools
+
+from freecad_img2cad import program
+
+from . import service
+
+CATEGORIES = ("auto",) + program.CATEGORIES
+
+
+def add_parsers(sub):
+    """The three subcommands, registered on the top-level parser by img2cad.cli."""
+    s = sub.add_parser("serve", help="the inference server on a loopback socket (JSON-RPC lines)")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=0, help="TCP port (default 0: any free port)")
+    s.add_argument("--unix", metavar="PATH", help="listen on this Unix socket instead of TCP")
+    s.add_argument("--allow-remote", action="store_true", help="accept peers that are not on this machine")
+    s.add_argument("--queue", type=int, default=service.DEFAULT_QUEUE, help="requests that may wait (default %(default)s)")
+    s.add_argument("--time-limit", type=float, default=service.DEFAULT_TIME_LIMIT, help="seconds per request")
+    s.add_argument("--structure-model", metavar="PATH", help="stage-1 weights (default: the shipped ones)")
+    s.add_argument("--assembler-model", metavar="PATH", help="stage-2 weights (default: the shipped ones)")
+    s.add_argument("--lazy", action="store_true", help="load the models on the first request, not at start")
+    s.set_defaults(run=_serve)
+    for name, run, help_text in (("predict", _predict, "photos -> DIR/<stem>.img2cad.json, .stl, .step"),
+                                 ("convert", _convert, "photos -> DIR/<stem>.FCStd, .step, .img2cad.json via FreeCADCmd")):
+        p = sub.add_parser(name, help=help_text)
+        p.add_argument("images", nargs="+", metavar="IMAGE")
+        p.add_argument("--category", default="auto", choices=CATEGORIES)
+        p.add_argument("--out", required=True, metavar="DIR")
+        p.add_argument("--candidates", type=int, default=1, help="programs to sample; the best is written")
+        p.add_argument("--steps", type=int, default=32, help="stage-2 sampling steps")
+        p.add_argument("--no-guidance", action="store_true", help="turn symmetry guidance off")
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--known-dimension", metavar="TEXT", help='real size, e.g. "seat height 450 mm"')
+        p.add_argument("--server", metavar="ADDRESS", help="server address (default: the running one, else start one)")
+        p.add_argument("--token-file", metavar="PATH", help="token file of --server")
+        if name == "convert":
+            p.add_argument("--freecadcmd", default=None, help="FreeCADCmd executable (default: on PATH)")
+            p.add_argument("--timeout", type=float, default=300.0, help="seconds for the FreeCADCmd run")
+        p.set_defaults(run=run)
+
+
+
+def _run(name, args):
+    from . import commands
+
+    return getattr(commands, name)(args)
+
+
+_serve = functools.partial(_run, "serve")
+_predict = functools.partial(_run, "predict")
+_convert = functools.partial(_run, "convert")

@@ -1,0 +1,140 @@
+"""CAD builds in a warm child process that can be killed.
+
+OCCT can hang or crash on degenerate geometry, so the server never builds in its own
+process. Starting a fresh interpreter per build (img2cad.sandbox) costs seconds of imports;
+this child imports CadQuery once and serves builds one after another. When a build runs past
+its time limit or its request is cancelled, the child is killed and a new one started.
+"""
+
+import io
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from multiprocessing.connection import Connection
+
+from freecad_img2cad import program
+
+from .protocol import BAD_INPUT, TIME_LIMIT, RpcError
+
+POLL_S = 0.05
+
+
+class KernelWorker:
+    def __init__(self):
+        self._process = self._to_child = self._from_child = None
+
+    def start(self):
+        """Start the child now (it imports CadQuery while the caller goes on)."""
+        if self._process is None or self._process.poll() is not None:
+            self.stop()
+            self._process = subprocess.Popen([sys.executable, "-m", "img2cad.server.kernel_worker"],
+                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+            self._to_child = Connection(os.dup(self._process.stdin.fileno()), readable=False)
+            self._from_child = Connection(os.dup(self._process.stdout.fileno()), writable=False)
+            self._process.stdin.close()
+            self._process.stdout.close()
+
+    def build(self, request, deadline, check):
+        """Run one build request (see `build_outputs`); `check()` is called while waiting and
+        raises to cancel. Raises RpcError(BAD_INPUT) for a program that cannot be built."""
+        self.start()
+        try:
+            self._to_child.send(request)
+            while not self._from_child.poll(POLL_S):
+                if self._process.poll() is not None:
+                    raise RpcError(BAD_INPUT, "the CAD kernel crashed (exit code %s) building %s"
+                                   % (self._process.returncode, request.get("stem", "the program")))
+                if time.monotonic() > deadline:
+                    raise RpcError(TIME_LIMIT, "the CAD build did not finish in time and was stopped")
+                check()
+            status, payload = self._from_child.recv()
+        except (EOFError, OSError):
+            self.stop()
+            raise RpcError(BAD_INPUT, "the CAD kernel crashed building %s" % request.get("stem", "the program")) from None
+        except BaseException:
+            self.stop()  # the child may still be busy with this build: start afresh next time
+            raise
+        if status != "ok":
+            raise RpcError(BAD_INPUT, payload)
+        return payload
+
+    def stop(self):
+        if self._process is not None:
+            if self._process.poll() is None:
+                self._process.kill()
+            self._process.wait()
+            self._to_child.close()
+            self._from_child.close()
+        self._process = self._to_child = self._from_child = None
+
+
+def _serve():
+    """The child: requests on stdin, replies on the original stdout; anything the libraries
+    print goes to stderr instead, so it cannot corrupt a reply."""
+    requests = Connection(os.dup(0), writable=False)
+    replies = Connection(os.dup(1), readable=False)
+    os.dup2(2, 1)
+    while True:
+        try:
+            request = requests.recv()
+        except EOFError:
+            return
+        try:
+            replies.send(("ok", build_outputs(request)))
+        except program.ProgramError as e:
+            replies.send(("error", str(e)))
+        except Exception as e:  # OCCT and VTK errors become one line for the user
+            replies.send(("error", "%s: %s" % (type(e).__name__, e)))
+
+
+def build_outputs(request):
+    """Build request["program"] (a program dict) and return its summary plus the requested
+    file contents: "stl" (bytes), "step" (text), "thumbnail" (PNG bytes), "overlay" (PNG bytes
+    of the model drawn over request["photo"], an RGB array, where request["mask"] is set)."""
+    from .. import kernel, meshes, render
+    from . import overlay
+
+    prog = program.from_dict(request["program"])
+    built = kernel.build(prog)
+    part_mesh = meshes.tessellate(built)
+    outputs = {"parts": len(prog.parts), "solids": built.n_solids, "volume": built.volume,
+               "watertight": bool(part_mesh.mesh.is_watertight), "warnings": list(built.warnings)}
+    formats = request.get("formats", ())
+    work = tempfile.mkdtemp(prefix="img2cad-kernel-")
+    try:
+        if "stl" in formats:
+            outputs["stl"] = _written(lambda path: meshes.write_stl(part_mesh, path), work, "model.stl")
+        if "step" in formats:
+            step = _written(lambda path: meshes.write_step(built, path, request.get("stem", "model")), work, "model.step")
+            outputs["step"] = step.decode("utf-8", "replace")
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if "thumbnail" in formats:
+        outputs["thumbnail"] = _png(render.render_image(part_mesh, tuple(request.get("thumbnail_size", (256, 192)))))
+    if "overlay" in formats and request.get("photo") is not None:
+        photo = request["photo"]
+        drawn = render.render_image(part_mesh, (photo.shape[1], photo.shape[0]))
+        outputs["overlay"] = _png(overlay.blend(photo, request["mask"], drawn))
+    return outputs
+
+
+def _written(write, folder, name):
+    path = os.path.join(folder, name)
+    write(path)
+    with open(path, "rb") as f:
+        return f.read()
+
+
+def _png(image):
+    from PIL import Image
+
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+if __name__ == "__main__":
+    _serve()

@@ -1,0 +1,100 @@
+"""From a photo to the square picture the models see: find the object (opencv GrabCut seeded
+from the image border, or the alpha channel of a cut-out), crop a square around it with a
+margin, and resize keeping the aspect ratio. The mask is kept for the overlay.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+WORK_SIDE = 200  # px: the mask is found on a copy this size, then scaled back up
+BORDER = 0.04  # fraction of the side taken as certain background
+PLAIN_SPREAD = 18.0  # RGB distance: a border this uniform is a plain backdrop
+GRABCUT_ITERATIONS = 4
+KEEP_COMPONENT = 0.1  # keep mask pieces at least this fraction of the largest one
+MARGIN = 0.08  # fraction of the object's larger side added around it
+MODEL_SIDE = 512
+
+
+@dataclass(frozen=True)
+class Prepared:
+    image: np.ndarray  # (side, side, 3) uint8: what the models get
+    mask: np.ndarray  # (side, side) bool: the object in `image`
+    box: tuple  # (x0, y0, x1, y1) of the square crop in the original photo (may reach outside it)
+    found: bool  # False when no object stood out and the whole photo was used
+
+
+def prepare(rgb, alpha=None, side=MODEL_SIDE):
+    mask = alpha if alpha is not None and alpha.any() else object_mask(rgb)
+    found = bool(mask.any()) and mask.mean() < 0.97
+    if not found:
+        mask = np.ones(rgb.shape[:2], bool)
+    box = square_box(mask)
+    return Prepared(crop(rgb, box, side, cv2.INTER_AREA), crop(mask.astype(np.uint8) * 255, box, side,
+                                                                  cv2.INTER_LINEAR) >= 128, box, found)
+
+
+def object_mask(rgb):
+    """(H, W) bool: the foreground object of a photo on a plain or cluttered background."""
+    height, width = rgb.shape[:2]
+    scale = WORK_SIDE / max(height, width)
+    small = cv2.resize(rgb, (max(8, round(width * scale)), max(8, round(height * scale))), interpolation=cv2.INTER_AREA)
+    seeds = _seeds(small)
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    try:
+        cv2.grabCut(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), seeds, None, bgd, fgd, GRABCUT_ITERATIONS,
+                    cv2.GC_INIT_WITH_MASK)
+    except cv2.error:  # no probable foreground left to model: nothing stands out
+        return np.zeros((height, width), bool)
+    fg = ((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)).astype(np.uint8)
+    fg = _largest_pieces(cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)))
+    return cv2.resize(fg.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
+
+
+def _seeds(small):
+    """GrabCut's starting labels: the border band is background; on a plain backdrop the
+    pixels of the backdrop's colour are probably background too, everything else probably object."""
+    h, w = small.shape[:2]
+    band = max(1, round(BORDER * max(h, w)))
+    seeds = np.full((h, w), cv2.GC_PR_FGD, np.uint8)
+    border = np.ones((h, w), bool)
+    border[band:h - band, band:w - band] = False
+    seeds[border] = cv2.GC_BGD
+    pixels = small.reshape(-1, 3).astype(np.float32)
+    edge = small[border].astype(np.float32)
+    backdrop = np.median(edge, axis=0)
+    spread = np.median(np.linalg.norm(edge - backdrop, axis=1))
+    if spread < PLAIN_SPREAD:
+        like = (np.linalg.norm(pixels - backdrop, axis=1) < 3 * max(spread, 4.0)).reshape(h, w)
+        seeds[like & ~border] = cv2.GC_PR_BGD
+    return seeds
+
+
+def _largest_pieces(mask):
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if count <= 1:
+        return mask.astype(bool)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.flatnonzero(areas >= KEEP_COMPONENT * areas.max()) + 1
+    return np.isin(labels, keep)
+
+
+def square_box(mask):
+    """A square around the mask's bounding box with MARGIN on every side."""
+    ys, xs = np.nonzero(mask)
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    side = max(1, round(max(x1 - x0, y1 - y0) * (1 + 2 * MARGIN)))
+    left, top = round((x0 + x1 - side) / 2), round((y0 + y1 - side) / 2)
+    return (left, top, left + side, top + side)
+
+
+def crop(image, box, side, interpolation):
+    """The square `box` of `image` (edge pixels repeated where it leaves the image) at side x side."""
+    x0, y0, x1, y1 = box
+    h, w = image.shape[:2]
+    pad = max(0, -x0, -y0, x1 - w, y1 - h)
+    if pad:
+        image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    region = image[y0 + pad:y1 + pad, x0 + pad:x1 + pad]
+    return cv2.resize(region, (side, side), interpolation=interpolation)

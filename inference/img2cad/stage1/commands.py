@@ -1,0 +1,117 @@
+"""Command-line entries of stage 1: `img2cad train structure` (main) and the structure
+benchmark (`python -m img2cad.stage1.commands evaluate ...`, until the CLI has an
+`evaluate structure` subcommand)."""
+
+import argparse
+import json
+import shlex
+import sys
+
+from .. import clitools
+
+
+def add_train_arguments(p):
+    p.add_argument("--data", required=True, action="append", metavar="DIR",
+                   help="a generated dataset, or a folder of them (repeatable)")
+    p.add_argument("--out", required=True, metavar="DIR", help="checkpoints and the selected weights")
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--size", type=int, default=96, help="model input size in pixels (a multiple of 8)")
+    p.add_argument("--eval-every", type=int, default=500, metavar="STEPS")
+    p.add_argument("--category", default="all", choices=("all", "chair", "table", "storagefurniture"))
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+
+
+def main(args):
+    from ..data import dataset
+    from . import predictor, train
+
+    for name, low in (("steps", 1), ("batch", 1), ("eval_every", 1), ("threads", 1), ("size", 32)):
+        if getattr(args, name) < low:
+            print("error: --%s must be at least %d" % (name.replace("_", "-"), low), file=sys.stderr)
+            return 2
+    if args.size % 8:
+        print("error: --size must be a multiple of 8, got %d" % args.size, file=sys.stderr)
+        return 2
+    if not clitools.make_output_dir(args.out):
+        return 1
+    try:
+        train.train(args.data, args.out, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
+                    resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
+                    threads=args.threads, command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+    except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
+        print("error: %s" % e, file=sys.stderr)
+        return 1
+    return 0
+
+
+def evaluate(args):
+    """Structure metrics of a predictor on a split of generated datasets, as JSON."""
+    import time
+
+    import torch
+
+    from ..data import dataset
+    from . import metrics, predictor, train
+
+    torch.set_num_threads(args.threads)
+    try:
+        pred = predictor.load_predictor("builtin", args.weights)
+        vocab = pred.vocab
+        examples = train.load_examples(train.dataset_roots(args.data), args.split, pred.model.cfg.image_size, vocab)
+    except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
+        print("error: %s" % e, file=sys.stderr)
+        return 1
+    truths = [vocab.decode(ids) for ids in examples.ids]
+    asked = [c if args.category == "given" else "auto" for c in examples.categories]
+    found, start = [], time.perf_counter()
+    for i in range(0, len(truths), args.batch):
+        found += pred.predict_batch(list(examples.images[i:i + args.batch]), asked[i:i + args.batch])
+    batch_seconds = (time.perf_counter() - start) / len(truths)
+    report = {"split": args.split, "category_mode": args.category, "weights": pred.path,
+              "batched_seconds_per_image": round(batch_seconds, 4), "groups": {}}
+    for cat in sorted(set(examples.categories)):
+        for view in ("frontal", "arbitrary"):
+            idx = [i for i, (c, v) in enumerate(zip(examples.categories, examples.views)) if c == cat and v == view]
+            if idx:
+                report["groups"]["%s/%s" % (cat, view)] = metrics.structure_metrics(
+                    [found[i].structure for i in idx], [truths[i] for i in idx])
+    for view in ("frontal", "arbitrary"):
+        idx = [i for i, v in enumerate(examples.views) if v == view]
+        report["groups"]["all/" + view] = metrics.structure_metrics([found[i].structure for i in idx],
+                                                                    [truths[i] for i in idx])
+    if args.timing:
+        report["single_image_median_seconds"] = metrics.median_seconds(
+            pred, [examples.images[i] for i in range(0, len(truths), max(1, len(truths) // args.timing))][:args.timing])
+    text = json.dumps(report, indent=1)
+    if args.out:
+        from freecad_img2cad import files
+
+        files.write_text(args.out, text + "\n")
+    print(text)
+    return 0
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="python -m img2cad.stage1.commands")
+    sub = p.add_subparsers(dest="action", required=True)
+    e = sub.add_parser("evaluate", help="structure metrics per category and view kind")
+    e.add_argument("--data", required=True, action="append", metavar="DIR")
+    e.add_argument("--weights", default=None, help="default: the shipped weights")
+    e.add_argument("--split", default="test", choices=("train", "val", "test"))
+    e.add_argument("--category", default="auto", choices=("auto", "given"),
+                   help="predict the category from the image, or give the true one")
+    e.add_argument("--batch", type=int, default=64)
+    e.add_argument("--threads", type=int, default=2)
+    e.add_argument("--timing", type=int, default=0, metavar="N", help="also time N single-image predictions")
+    e.add_argument("--out", default=None, metavar="FILE", help="also write the JSON report here")
+    e.set_defaults(run=evaluate)
+    return p
+
+
+if __name__ == "__main__":
+    parsed = parser().parse_args()
+    sys.exit(parsed.run(parsed))

@@ -1,0 +1,250 @@
+"""Training the built-in structure model on generated datasets.
+
+Every view of every train-split object is one example (view 0 is frontal, the others
+arbitrary). Teacher-forced cross-entropy over the structure tokens, AdamW with warm-up
+and cosine decay, bf16 autocast on CPU, light photometric and shift augmentation.
+Every `eval_every` steps the model decodes (greedy, grammar-constrained) a fixed subset
+of the val split; the best exact-match rate (then the lowest val loss) is kept as
+`structure-builtin.safetensors` in the output folder, and `checkpoint.pt` holds
+everything `--resume` needs to continue the same run bit for bit.
+"""
+
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from freecad_img2cad import structure
+
+from ..data import dataset
+from . import predictor, tokens
+
+CHECKPOINT = "checkpoint.pt"
+WEIGHTS = "structure-builtin.safetensors"
+WARMUP = 300
+VAL_EXAMPLES = 240
+
+
+@dataclass(frozen=True)
+class Examples:
+    images: np.ndarray  # (N, S, S, 3) uint8
+    ids: list  # token ids per example
+    categories: list
+    views: list  # "frontal" or "arbitrary"
+    records: list  # record id per example
+
+
+def dataset_roots(paths):
+    """Each path is a dataset (has a manifest) or a folder of datasets."""
+    roots = []
+    for path in paths:
+        if os.path.isfile(os.path.join(path, dataset.MANIFEST_FILE)):
+            roots.append(path)
+            continue
+        inner = sorted(os.path.join(path, d) for d in os.listdir(path)
+                       if os.path.isfile(os.path.join(path, d, dataset.MANIFEST_FILE))) if os.path.isdir(path) else []
+        if not inner:
+            raise dataset.DatasetError(path, "no %s here or in its sub-folders (generate one with "
+                                             "`img2cad data generate`)" % dataset.MANIFEST_FILE)
+        roots.extend(inner)
+    return roots
+
+
+def load_examples(roots, split, size, vocab, category="all", views=None):
+    """Examples of one split; `views` limits the views per object (None: all)."""
+    from .model import fit_image
+
+    images, ids, categories, kinds, names = [], [], [], [], []
+    for root in roots:
+        for rec in dataset.records(root, split):
+            if category != "all" and rec.category != category:
+                continue
+            try:
+                target = vocab.encode(structure.parse(rec.structure()))
+            except (ValueError, OSError) as e:
+                raise dataset.DatasetError(rec.structure_path, "unusable structure (%s)" % e) from None
+            for k in range(len(rec.images) if views is None else min(views, len(rec.images))):
+                images.append(fit_image(rec.image(k), size))
+                ids.append(target)
+                categories.append(rec.category)
+                kinds.append("frontal" if k == 0 else "arbitrary")
+                names.append(rec.id)
+    if not images:
+        raise dataset.DatasetError(", ".join(roots), "no %s examples" % split)
+    return Examples(np.stack(images), ids, categories, kinds, names)
+
+
+def pad_batch(seqs, pad):
+    import torch
+
+    longest = max(len(s) for s in seqs)
+    out = torch.full((len(seqs), longest), pad, dtype=torch.long)
+    for i, s in enumerate(seqs):
+        out[i, :len(s)] = torch.tensor(s)
+    return out
+
+
+def augment(x, generator):
+    """Random shift (replicate padding, up to 1/16 of the side), contrast, brightness and colour gains."""
+    import torch
+    import torch.nn.functional as F
+
+    b, _, s, _ = x.shape
+    m = max(1, s // 16)
+    padded = F.pad(x, (m, m, m, m), mode="replicate")
+    offsets = torch.randint(0, 2 * m + 1, (b, 2), generator=generator)
+    x = torch.stack([padded[i, :, dy:dy + s, dx:dx + s] for i, (dy, dx) in enumerate(offsets.tolist())])
+    contrast = 1.0 + 0.4 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
+    gains = 1.0 + 0.2 * (torch.rand(b, 3, 1, 1, generator=generator) - 0.5)
+    brightness = 0.3 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
+    return (x * contrast * gains + brightness).clamp_(-1.0, 1.0)
+
+
+def learning_rate(step, steps, peak):
+    if step < WARMUP:
+        return peak * (step + 1) / WARMUP
+    t = (step - WARMUP) / max(1, steps - WARMUP)
+    return peak * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t))))
+
+
+def loss_of(model, images, seqs, pad):
+    import torch.nn.functional as F
+
+    batch = pad_batch(seqs, pad)
+    logits = model(images, batch[:, :-1])
+    return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), batch[:, 1:].reshape(-1), ignore_index=pad)
+
+
+def validate(model, vocab, limits, val, batch=64):
+    """(exact-match rate, mean token loss) on the val examples; the model is left in train mode."""
+    import torch
+
+    from .model import to_tensor
+
+    model.eval()
+    exact, losses = 0, []
+    with torch.no_grad():
+        for i in range(0, len(val.ids), batch):
+            x = to_tensor(val.images[i:i + batch])
+            seqs = val.ids[i:i + batch]
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                losses.append(float(loss_of(model, x, seqs, vocab.id(tokens.PAD))))
+            found = predictor.greedy(model, vocab, x, [None] * len(seqs), limits)
+            exact += sum(vocab.decode(ids) == vocab.decode(target) for (ids, _), target in zip(found, seqs))
+    model.train()
+    return exact / len(val.ids), float(np.mean(losses))
+
+
+def val_subset(val, count, seed):
+    """A fixed, view-balanced subset of the val examples (selection must not wobble between evals)."""
+    rng = np.random.default_rng(seed)
+    chosen = []
+    for kind in ("frontal", "arbitrary"):
+        idx = [i for i, v in enumerate(val.views) if v == kind]
+        chosen += list(rng.permutation(idx)[:count // 2])
+    chosen.sort()
+    return Examples(val.images[chosen], [val.ids[i] for i in chosen], [val.categories[i] for i in chosen],
+                    [val.views[i] for i in chosen], [val.records[i] for i in chosen])
+
+
+def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=96, eval_every=500,
+          category="all", threads=1, model_options=None, command=None, log=None):
+    """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record."""
+    import torch
+
+    from .model import ModelConfig, StructureModel, parameter_count, to_tensor
+
+    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    torch.set_num_threads(threads)
+    os.makedirs(out, exist_ok=True)
+    vocab, limits = tokens.Vocabulary(), tokens.Limits()
+    roots = dataset_roots(data)
+    t0 = time.monotonic()
+    train_set = load_examples(roots, "train", size, vocab, category)
+    val = val_subset(load_examples(roots, "val", size, vocab, category), VAL_EXAMPLES, seed)
+    log("data: %d train examples, %d val examples from %s (%.0f s)"
+        % (len(train_set.ids), len(val.ids), ", ".join(roots), time.monotonic() - t0))
+    cfg = ModelConfig(vocab_size=len(vocab), image_size=size, max_len=limits.max_len, **(model_options or {}))
+    torch.manual_seed(seed)
+    model = StructureModel(cfg)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
+    generator = torch.Generator().manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    record = {"step": 0, "val_exact": -1.0, "val_loss": float("inf")}
+    step = 0
+    ckpt_path = os.path.join(out, CHECKPOINT)
+    if resume and os.path.exists(ckpt_path):
+        state = torch.load(ckpt_path, weights_only=False)
+        if state["model_config"] != cfg.to_dict():
+            raise predictor.WeightsError(ckpt_path, "checkpoint was made with another model config: %s"
+                                         % state["model_config"])
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        generator.set_state(state["generator"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        step, record = state["step"], state["best"]
+        log("resumed from %s at step %d" % (ckpt_path, step))
+    log("model: %d parameters, image %d px" % (parameter_count(model), size))
+    config = predictor.model_config(cfg, vocab, limits)
+    config["training"] = {"command": command, "data": [_data_settings(r) for r in roots], "seed": seed, "steps": steps,
+                          "batch": batch, "lr": lr, "category": category}
+    pad = vocab.id(tokens.PAD)
+    model.train()
+    order, cursor = rng.permutation(len(train_set.ids)), 0
+    tick, running = time.monotonic(), []
+    while step < steps:
+        if cursor + batch > len(order):
+            order, cursor = rng.permutation(len(train_set.ids)), 0
+        idx = order[cursor:cursor + batch]
+        cursor += batch
+        x = augment(to_tensor(train_set.images[idx]), generator)
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(step, steps, lr)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            loss = loss_of(model, x, [train_set.ids[i] for i in idx], pad)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        running.append(float(loss.detach()))
+        step += 1
+        if step % 50 == 0 or step == steps:
+            rate = len(running) / (time.monotonic() - tick)
+            log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  ETA %d min"
+                % (step, steps, np.mean(running), learning_rate(step, steps, lr), rate, (steps - step) / rate / 60))
+            tick, running = time.monotonic(), []
+        if step % eval_every == 0 or step == steps:
+            exact, vloss = validate(model, vocab, limits, val)
+            better = (exact, -vloss) > (record["val_exact"], -record["val_loss"])
+            log("val at step %d: exact %.3f  loss %.4f%s" % (step, exact, vloss, "  (best so far)" if better else ""))
+            if better:
+                record = {"step": step, "val_exact": exact, "val_loss": vloss}
+                config["training"]["selected"] = record
+                predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
+            _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg)
+            tick = time.monotonic()
+    log("best: step %d, val exact %.3f, val loss %.4f -> %s" % (record["step"], record["val_exact"], record["val_loss"],
+                                                              os.path.join(out, WEIGHTS)))
+    return record
+
+
+def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg):
+    import torch
+
+    from freecad_img2cad import files
+
+    state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
+             "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step, "best": record,
+             "model_config": cfg.to_dict()}
+    with files.atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def _data_settings(root):
+    settings = dataset.read_json(os.path.join(root, dataset.CONFIG_FILE))
+    return {"path": root, **{k: settings.get(k) for k in dataset.SETTINGS}}
+

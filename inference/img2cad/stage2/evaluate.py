@@ -1,0 +1,83 @@
+"""Stage 2 benchmark with ground-truth structure: CD (paper convention, against the ground-truth
+mesh), OCC (share of objects with a valid solid), #SCC and SymChamfer, plus sampling time.
+
+Every object gets `samples` draws; the first that validates and builds is scored (the
+sampler never sees the ground truth beyond the structure). CD, #SCC and SymChamfer are
+means over the objects that produced a solid, so they are always reported with OCC.
+SymChamfer mirrors across the vertical plane x = centre of the object's box (left-right,
+the paper's X-axis convention), the same plane for every method.
+"""
+
+import json
+import statistics
+import time
+
+import numpy as np
+
+from freecad_img2cad import files, structure
+
+from .. import kernel, meshes, metrics
+from . import examples
+from .assembler import load_assembler
+
+
+def sym_chamfer_lr(mesh):
+    lo, hi = mesh.bounds
+    return metrics.sym_chamfer(mesh, origin=((lo[0] + hi[0]) / 2.0, 0.0, 0.0), normal=(1.0, 0.0, 0.0))
+
+
+def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32, guidance="on", seed=0):
+    from ..data import dataset
+
+    examples.check_category(category)
+    assembler = load_assembler(weights, category)
+    records = [r for r in dataset.records(root, split) if r.category == category]
+    if limit:
+        records = records[:limit]
+    if not records:
+        raise dataset.DatasetError(root, "no %s objects of category %s" % (split, category))
+    rows, seconds = [], []
+    for r in records:
+        struct = structure.structure_of(r.program())
+        start = time.perf_counter()
+        progs = assembler.sample(r.image(0), struct, n=samples, steps=steps, guidance=guidance == "on", seed=seed)
+        seconds.append(time.perf_counter() - start)
+        ref_mesh, _ = r.mesh()
+        row = {"id": r.id, "symmetry": struct.symmetry, "ok": bool(progs), "seconds": round(seconds[-1], 3),
+               "gt_sym_chamfer": sym_chamfer_lr(ref_mesh)}
+        if progs:
+            mesh = meshes.tessellate(kernel.build(progs[0])).mesh
+            row.update(cd=metrics.chamfer_paper(mesh, ref_mesh), scc=metrics.connected_components(mesh),
+                       sym_chamfer=sym_chamfer_lr(mesh))
+        rows.append(row)
+    ok = [r for r in rows if r["ok"]]
+    return {
+        "category": category, "split": split, "weights": assembler.meta["id"], "variant": assembler.model.config.variant,
+        "objects": len(rows), "samples": samples, "steps": steps, "guidance": guidance, "seed": seed,
+        "occ": len(ok) / len(rows),
+        "cd": _mean(r["cd"] for r in ok), "scc": _mean(r["scc"] for r in ok),
+        "sym_chamfer": _mean(r["sym_chamfer"] for r in ok),
+        "gt_sym_chamfer": _mean(r["gt_sym_chamfer"] for r in rows),
+        "median_seconds_per_object": statistics.median(seconds),
+        "per_object": rows,
+    }
+
+
+def _mean(values):
+    values = list(values)
+    return float(np.mean(values)) if values else None
+
+
+def format_report(report):
+    def f(v, fmt="%.4f"):
+        return "n/a" if v is None else fmt % v
+
+    return ("%s %s (%s, guidance %s, %d objects, %d samples, %d steps): CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
+            "(ground truth %s)  median %.2f s/object" % (
+                report["category"], report["split"], report["variant"], report["guidance"], report["objects"],
+                report["samples"], report["steps"], f(report["cd"]), report["occ"], f(report["scc"], "%.2f"),
+                f(report["sym_chamfer"]), f(report["gt_sym_chamfer"]), report["median_seconds_per_object"]))
+
+
+def save_report(report, path):
+    files.write_text(path, json.dumps(report, indent=1) + "\n")

@@ -1,0 +1,152 @@
+"""Gaussian-mixture flow matching: the masked GM-NLL transition loss and the GM-ODE sampler.
+
+Convention: x_t = (1 - t)·x0 + t·ε (t = 1 is noise), velocity u = ε − x0. The network gives,
+per row, a mixture over u: weights softmax(logits), means μ_k, one std s per sample. Then
+p(x0 | x_t) is the mixture with means x_t − t·μ_k and std t·s.
+
+Loss (GMFlow's transition loss): draw t (time-shifted), t_low = t·(1 − TRANS_RATIO); noise x0
+to x_low, then x_low to x_t; the mixture over x0 becomes a mixture over x_low through the
+Gaussian bridge q(x_low | x_t, x0); the loss is the negative log-likelihood of x_low summed
+over predicted entries only, log-sum-exp over components, mean over rows. The shift is part of
+the model's config and the sampler uses the same one (the official code trains with 0.5
+and samples with 1.0).
+
+Sampler: Euler steps on the shifted noise grid with substeps; substep 0 uses the mixture's
+mean, later substeps the closed-form x0 posterior of the same mixture at the new state
+(no network call); order 2 moves every mixture mean by the multistep correction built from
+the previous step's mixture carried to the current state. Masked entries stay 0.
+"""
+
+import math
+
+import torch
+
+SHIFT = 0.5
+TRANS_RATIO = 0.7
+MIN_T = 1e-4
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+def shifted(t, shift):
+    return shift * t / (1.0 + (shift - 1.0) * t)
+
+
+def x0_mixture(mix, x, t):
+    """(means [B,P,R,K,A], log-std [B,1,1,1,1]) of p(x0 | x_t) from a velocity mixture."""
+    tt = t.view(-1, 1, 1, 1, 1)
+    return x[..., None, :] - tt * mix.means, mix.log_std.view(-1, 1, 1, 1, 1) + torch.log(tt)
+
+
+def _row_log_likelihood(target, means, log_std, logits, mask):
+    """log Σ_k w_k N(target; mean_k, σ_k² I) over the masked dims of each row: [B, P, R]."""
+    m = mask[..., None, :].float()
+    z = (target[..., None, :] - means) * torch.exp(-log_std)
+    per_dim = -0.5 * z * z - log_std - 0.5 * LOG_2PI
+    component = (per_dim * m).sum(-1) + torch.log_softmax(logits, dim=-1)
+    return torch.logsumexp(component, dim=-1)
+
+
+def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None):
+    """The masked GM-NLL transition loss (regression variant: masked MSE on x0)."""
+    x0, mask = batch.values, batch.mask
+    rows = mask.any(-1)
+    B = x0.shape[0]
+    dev = x0.device
+    if model.config.variant == "regression":
+        pred = model(batch, torch.zeros_like(x0), torch.zeros(B, device=dev), image_tokens).means[..., 0, :]
+        err = ((pred - x0) ** 2 * mask).sum(-1)
+        return err[rows].mean()
+    t = shifted(torch.rand(B, device=dev, generator=generator), shift).clamp(min=MIN_T)
+    t_low = torch.clamp(torch.minimum((1.0 - TRANS_RATIO) * t, t - MIN_T), min=0.0)
+    tv, lv = t.view(-1, 1, 1, 1), t_low.view(-1, 1, 1, 1)
+    x_low = (1.0 - lv) * x0 + lv * torch.randn(x0.shape, device=dev, generator=generator)
+    a = (1.0 - tv) / (1.0 - lv)
+    trans_var = (tv * tv - (a * lv) ** 2).clamp(min=1e-12)
+    x_t = a * x_low + trans_var.sqrt() * torch.randn(x0.shape, device=dev, generator=generator)
+    x_t = torch.where(mask, x_t, torch.zeros_like(x_t))
+    mix = model(batch, x_t, t, image_tokens)
+    means0, log_std0 = x0_mixture(mix, x_t, t)
+    # bridge q(x_low | x_t, x0) = N(c0·x0 + c1·x_t, v): carry the x0 mixture to x_low
+    c0 = (trans_var * (1.0 - lv) / (tv * tv))[..., None, :]
+    c1 = (a * lv * lv / (tv * tv))[..., None, :]
+    v = (lv * lv * trans_var / (tv * tv))[..., None, :]
+    means_low = c0 * means0 + c1 * x_t[..., None, :]
+    log_std_low = 0.5 * torch.log(v + c0 * c0 * torch.exp(2.0 * log_std0))
+    ll = _row_log_likelihood(x_low, means_low, log_std_low, mix.logits, mask)
+    dims = mask.sum(-1).clamp(min=1)
+    return -(ll / dims)[rows].mean()  # per predicted number, so categories with long rows compare
+
+
+def noise_grid(steps, substeps, shift, device=None):
+    tau = 1.0 - torch.arange(steps * substeps + 1, device=device, dtype=torch.float32) / (steps * substeps)
+    return shifted(tau, shift)
+
+
+def _posterior_mean(means, log_std, logits, x_old, s_old, x_new, s_new, mask):
+    """E[x0 | x_new] for p(x0 | x_old) = the mixture, by multiplying in the likelihood ratio
+    p(x_new | x0) / p(x_old | x0), Gaussian in x0 with precision lam and linear term b."""
+    so, sn = s_old.view(-1, 1, 1, 1), s_new.view(-1, 1, 1, 1)
+    lam = ((1.0 - sn) / sn) ** 2 - ((1.0 - so) / so) ** 2  # > 0 for s_new < s_old
+    b = (1.0 - sn) * x_new / sn ** 2 - (1.0 - so) * x_old / so ** 2
+    lam5, b5 = lam[..., None, :], b[..., None, :]
+    var = torch.exp(2.0 * log_std)
+    post_mean = (means / var + b5) / (1.0 / var + lam5)
+    # new weight ∝ w_k · N(b/lam; m_k, var + 1/lam) over the predicted dims
+    centre = b5 / lam5
+    spread = var + 1.0 / lam5
+    m = mask[..., None, :].float()
+    log_w = torch.log_softmax(logits, -1) - 0.5 * (((centre - means) ** 2 / spread + torch.log(spread)) * m).sum(-1)
+    w = torch.softmax(log_w, dim=-1)
+    return (w[..., None] * post_mean).sum(-2)
+
+
+def _mean(means, logits):
+    return (torch.softmax(logits, -1)[..., None] * means).sum(-2)
+
+
+@torch.no_grad()
+def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None):
+    """Standardised x0 samples [B, P, R, A]; deterministic for (inputs, seed). `guide(x0_hat, sigma)`,
+    when given, returns a correction δ of the estimate, applied to the state as (1 − σ)·δ."""
+    mask = batch.mask
+    image_tokens = model.encode_image(batch.images)
+    B = mask.shape[0]
+    if model.config.variant == "regression":
+        pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
+                     image_tokens).means[..., 0, :]
+        if guide is not None:
+            pred = pred + guide(pred, torch.zeros(B, device=mask.device))
+        return torch.where(mask, pred, torch.zeros_like(pred))
+    gen = torch.Generator(device="cpu").manual_seed(int(seed))
+    x = torch.randn(mask.shape, generator=gen).to(mask.device)
+    x = torch.where(mask, x, torch.zeros_like(x))
+    grid = noise_grid(steps, substeps, shift, mask.device)
+    previous = None  # (x0 mixture means, log-std, logits, state, sigma, estimate) of the last step
+    for i in range(steps):
+        sigma = grid[i * substeps].expand(B)
+        mix = model(batch, x, sigma, image_tokens)
+        means, log_std = x0_mixture(mix, x, sigma)
+        estimate = _mean(means, mix.logits)
+        if order == 2 and previous is not None:
+            p_means, p_log_std, p_logits, p_x, p_sigma, p_h = previous
+            carried = _posterior_mean(p_means, p_log_std, p_logits, p_x, p_sigma, x, sigma, mask)
+            h = grid[i * substeps] - grid[(i + 1) * substeps]
+            correction = 0.5 * (h / p_h) * (estimate - carried)
+            means = means + correction[..., None, :]
+            estimate = estimate + correction
+        previous = (means, log_std, mix.logits, x, sigma, grid[i * substeps] - grid[(i + 1) * substeps])
+        x_step, s_step = x, sigma
+        for j in range(substeps):
+            s = grid[i * substeps + j].expand(B)
+            s_next = grid[i * substeps + j + 1].expand(B)
+            if j > 0:
+                estimate = _posterior_mean(means, log_std, mix.logits, x_step, s_step, x, s, mask)
+            if guide is not None and j == 0:
+                delta = guide(estimate, s)
+                if delta is not None:
+                    x = x + (1.0 - s).view(-1, 1, 1, 1) * delta
+                    estimate = estimate + delta
+            v = (x - estimate) / s.view(-1, 1, 1, 1)
+            x = x + v * (s_next - s).view(-1, 1, 1, 1)
+            x = torch.where(mask, x, torch.zeros_like(x))
+    return x

@@ -1,0 +1,198 @@
+"""Training the TrAssembler on a generated dataset with ground-truth structure.
+
+Model selection uses the val split only: every `val_every` steps the loss on a fixed set
+of val batches (fixed noise and times, so it is comparable across evaluations) decides
+whether the weights become the new best (`<out>/assembler.{safetensors,json}`).
+`<out>/last.pt` holds everything needed to resume (model, optimiser, step, random states).
+A GPU is used when present; under torchrun (WORLD_SIZE > 1) the model is wrapped in
+DistributedDataParallel, each rank draws its own batches and rank 0 writes the files.
+"""
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from freecad_img2cad import files, program
+
+from . import encoding, examples, flow, weights
+from .model import ModelConfig, TrAssembler, minilm_table
+
+LOG_FILE = "train.log"
+LAST = "last.pt"
+BEST_STEM = "assembler"
+VAL_BATCHES = 4
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    data: str
+    category: str
+    out: str
+    steps: int = 2000
+    seed: int = 0
+    batch: int = 8
+    lr: float = 3e-4
+    weight_decay: float = 1e-2
+    clip: float = 1.0
+    variant: str = "full"
+    val_every: int = 200
+    image_encoder: str = "cnn"
+    image_folder: str = ""
+    precision: str = "auto"  # auto: bf16 autocast on CUDA; fp32 on CPU, where bf16 measured slower for this model
+    resume: bool = False
+    threads: int = 0
+    command: str = ""
+
+
+def _distributed():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    rank = torch.distributed.get_rank() if world > 1 else 0
+    if torch.cuda.is_available():
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+    return world, rank, device
+
+
+def data_seed(root):
+    path = os.path.join(root, "dataset.json")
+    try:
+        with open(path, encoding="utf-8") as f:
+            return json.load(f).get("seed")
+    except (OSError, ValueError):
+        return None
+
+
+def train(cfg, log=print):
+    """Run (or resume) training; returns the best val loss. Raises ValueError on bad input."""
+    examples.check_category(cfg.category)
+    if cfg.steps < 1 or cfg.batch < 1 or cfg.val_every < 1 or not cfg.lr > 0:
+        raise ValueError("--steps, --batch and --val-every must be positive and --lr above 0")
+    world, rank, device = _distributed()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed + rank)
+    model_cfg = ModelConfig(cfg.category, cfg.variant, image_encoder=cfg.image_encoder,
+                            image_folder=cfg.image_folder, vocabulary=program.VOCABULARY[cfg.category])
+    size = 224 if cfg.image_encoder == "dinov2" else 128
+    train_set = examples.load_split(cfg.data, "train", cfg.category, size)
+    val_set = examples.load_split(cfg.data, "val", cfg.category, size)
+    standardiser = encoding.Standardiser.fit([(e.template, e.values) for e in train_set])
+    table = minilm_table(model_cfg.vocabulary, cfg.category) if cfg.variant != "nosem" else None
+    model = TrAssembler(model_cfg, table).to(device)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    rng = np.random.default_rng([cfg.seed, rank])
+    step, best, history = 0, float("inf"), []
+    last_path = os.path.join(cfg.out, LAST)
+    if cfg.resume and os.path.exists(last_path):
+        state = torch.load(last_path, map_location=device, weights_only=False)
+        if state["config"] != _resumable(cfg):
+            raise ValueError("%s was trained with other settings (%s); use another --out or the same settings"
+                             % (last_path, state["config"]))
+        model.load_weights(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step, best, history = state["step"], state["best"], state["history"]
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        log("resumed at step %d (best val %.4f)" % (step, best))
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    autocast = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
+    val_batches = [examples.batch_of(val_set[k::VAL_BATCHES], standardiser).to(device)
+                   for k in range(min(VAL_BATCHES, len(val_set)))]
+    extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
+                          "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
+                          "batch": cfg.batch, "lr": cfg.lr, "seed": cfg.seed, "world_size": world}}
+    started, first = time.time(), step
+    model.train()
+    while step < cfg.steps:
+        pick = rng.choice(len(train_set), size=min(cfg.batch, len(train_set)), replace=False)
+        batch = examples.batch_of([train_set[i] for i in pick], standardiser)
+        batch = batch._replace(images=examples.augment(batch.images, rng)).to(device)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
+            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT)
+        opt.zero_grad(set_to_none=True)
+        value.backward()
+        torch.nn.utils.clip_grad_norm_(params, cfg.clip)
+        opt.step()
+        step += 1
+        if rank == 0:
+            _progress(step, cfg.steps, value.item(), time.time() - started, step - first)
+        if step % cfg.val_every == 0 or step == cfg.steps:
+            val = validation_loss(model, val_batches)
+            model.train()
+            improved = val < best
+            best = min(best, val)
+            history.append({"step": step, "train_loss": round(float(value), 5), "val_loss": round(val, 5),
+                            "seconds": round(time.time() - started, 1)})
+            if rank == 0:
+                extra["training"].update(best_step=step if improved else extra["training"].get("best_step"),
+                                         best_val_loss=round(best, 5),
+                                         seconds=round(time.time() - started, 1))
+                if improved:
+                    weights.save(os.path.join(cfg.out, BEST_STEM), model, standardiser, flow.SHIFT, extra)
+                _save_last(last_path, model, opt, step, best, history, rng, cfg)
+                _append_log(cfg.out, history[-1])
+                sys.stderr.write("\n")
+                log("step %d: train %.4f val %.4f%s" % (step, float(value), val, " (best)" if improved else ""))
+    return best
+
+
+class _Wrapped:
+    """Lets flow.loss call a DDP-wrapped network while reading the plain model's config."""
+
+    def __init__(self, net, model):
+        self.net, self.config = net, model.config
+
+    def __call__(self, *args):
+        return self.net(*args)
+
+
+@torch.no_grad()
+def validation_loss(model, batches):
+    """Mean loss over fixed val batches with fixed noise: comparable from one call to the next."""
+    model.eval()
+    total = 0.0
+    for k, batch in enumerate(batches):
+        gen = torch.Generator(device=batch.values.device).manual_seed(1000 + k)
+        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen))
+    return total / len(batches)
+
+
+def _resumable(cfg):
+    d = dict(cfg.__dict__)
+    for key in ("steps", "resume", "threads", "command", "val_every"):
+        d.pop(key)
+    return d
+
+
+def _save_last(path, model, opt, step, best, history, rng, cfg):
+    state = {"model": model.weights(), "optimizer": opt.state_dict(), "step": step, "best": best,
+             "history": history, "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+             "config": _resumable(cfg)}
+    with files.atomic_path(path) as tmp:
+        torch.save(state, tmp)
+
+
+def _append_log(out, record):
+    with open(os.path.join(out, LOG_FILE), "a", encoding="utf-8") as f:
+        f.write(json.dumps(record) + "\n")
+
+
+def _progress(step, total, loss, seconds, done):
+    rate = done / seconds if seconds > 0 else 0.0
+    eta = (total - step) / rate if rate > 0 else 0.0
+    filled = int(30 * step / total)
+    sys.stderr.write("\r[%s%s] %d/%d  loss %.4f  %.2f steps/s  ETA %d:%02d" % (
+        "#" * filled, "." * (30 - filled), step, total, loss, rate, eta // 60, eta % 60))
+    sys.stderr.flush()

@@ -1,0 +1,101 @@
+"""Assembler weight files: `<stem>.safetensors` (tensors) + `<stem>.json` (model config, per-category
+standardisation tables, flow shift, how they were trained, a git-independent config hash).
+
+A missing file, a file of another model or a config that does not fit the tensors is a
+`WeightsError` naming the file and the mismatch, never a half-loaded model.
+"""
+
+import hashlib
+import json
+import os
+
+from freecad_img2cad import files
+
+from . import encoding
+from .model import ModelConfig, TrAssembler
+
+FORMAT = "img2cad-assembler"
+VERSION = 1
+WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
+
+
+class WeightsError(ValueError):
+    def __init__(self, path, reason):
+        self.path, self.reason = path, reason
+        super().__init__("%s: %s" % (path, reason))
+
+
+def config_hash(config, standardiser, shift):
+    text = json.dumps({"model": config.to_dict(), "standardiser": standardiser.to_dict(), "shift": shift},
+                      sort_keys=True)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def default_stem(category):
+    return os.path.join(WEIGHTS_DIR, "assembler-%s" % category)
+
+
+def save(stem, model, standardiser, shift, extra):
+    """Write both files atomically; returns the weights id (file name + config hash)."""
+    from safetensors.torch import save_file
+
+    digest = config_hash(model.config, standardiser, shift)
+    meta = {"format": FORMAT, "version": VERSION, "model": model.config.to_dict(),
+            "standardiser": standardiser.to_dict(), "shift": shift, "config_hash": digest, **extra}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.weights().items()}
+    with files.atomic_path(stem + ".safetensors") as tmp:
+        save_file(tensors, tmp, metadata={"config_hash": digest})
+    files.write_text(stem + ".json", json.dumps(meta, indent=1) + "\n")
+    return weights_id(stem, digest)
+
+
+def weights_id(stem, digest):
+    return "%s@%s" % (os.path.basename(stem), digest)
+
+
+def load(stem, category=None):
+    """(model in eval mode, standardiser, shift, metadata) from `stem` (.json/.safetensors optional)."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load_file, safe_open
+
+    for suffix in (".json", ".safetensors"):
+        if stem.endswith(suffix):
+            stem = stem[:-len(suffix)]
+    meta_path, tensor_path = stem + ".json", stem + ".safetensors"
+    for path in (meta_path, tensor_path):
+        if not os.path.isfile(path):
+            raise WeightsError(path, "assembler weights not found (train them with `img2cad train assembler`)")
+    try:
+        with open(meta_path, encoding="utf-8") as f:
+            meta = json.load(f)
+    except (OSError, ValueError) as e:
+        raise WeightsError(meta_path, "unreadable (%s)" % e) from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
+        raise WeightsError(meta_path, "not %s version %d weights metadata" % (FORMAT, VERSION))
+    try:
+        config = ModelConfig.from_dict(meta["model"])
+        standardiser = encoding.Standardiser.from_dict(meta["standardiser"])
+        shift = float(meta["shift"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise WeightsError(meta_path, "malformed metadata (%s)" % e) from None
+    if category is not None and config.category != category:
+        raise WeightsError(meta_path, "weights are for category %s, not %s" % (config.category, category))
+    digest = config_hash(config, standardiser, shift)
+    if digest != meta.get("config_hash"):
+        raise WeightsError(meta_path, "config hash %s does not match its contents (%s)" % (meta.get("config_hash"), digest))
+    try:
+        with safe_open(tensor_path, "pt") as f:
+            tensor_hash = (f.metadata() or {}).get("config_hash")
+        state = load_file(tensor_path)
+    except (SafetensorError, OSError) as e:
+        raise WeightsError(tensor_path, "unreadable safetensors file (%s)" % e) from None
+    if tensor_hash != digest:
+        raise WeightsError(tensor_path, "tensors belong to config %s, the metadata is config %s" % (tensor_hash, digest))
+    model = TrAssembler(config)
+    try:
+        model.load_weights(state)
+    except ValueError as e:
+        raise WeightsError(tensor_path, str(e)) from None
+    model.eval()
+    meta["id"] = weights_id(stem, digest)
+    return model, standardiser, shift, meta

@@ -1,0 +1,149 @@
+"""GUI test of the Image to CAD task panel, run as a macro by `freecad` under Xvfb (see
+gui_smoke.sh). Starts the real inference server with the Start command (the venv's Python,
+shipped models), opens the panel with the real command, predicts candidates for
+examples/images/chair.jpg while checking the GUI keeps handling events, checks thumbnails
+and the overlay, builds the first candidate (one undo step), screenshots the window, then
+cancels a second request mid-way and stops the server. Writes IMG2CAD_SMOKE_OUT/result.json
+and leaves with os._exit: 0 when every check passed, else 1.
+"""
+
+import json
+import os
+import time
+import traceback
+
+import FreeCAD
+import FreeCADGui
+from PySide import QtGui
+
+OUT = os.environ["IMG2CAD_SMOKE_OUT"]
+REPO = os.environ["IMG2CAD_REPO"]
+PHOTO = os.path.join(REPO, "examples", "images", "chair.jpg")
+REQUEST_LIMIT_S = 240
+MAX_GUI_GAP_S = 0.5  # longest the GUI thread may go without handling events during a request
+MIN_INK = 0.02
+
+
+class PanelFailure(AssertionError):
+    pass
+
+
+def check(condition, message):
+    if not condition:
+        raise PanelFailure(message)
+    print("ok:", message, flush=True)
+
+
+def wait_while(condition, limit):
+    """Handle GUI events until `condition()` is false; returns the longest gap between two rounds."""
+    started = last = time.monotonic()
+    gap = 0.0
+    while condition():
+        QtGui.QApplication.processEvents()
+        now = time.monotonic()
+        gap, last = max(gap, now - last), now
+        if now - started > limit:
+            raise PanelFailure("still waiting after %g s" % limit)
+        time.sleep(0.01)
+    return gap
+
+
+def ink_fraction(image):
+    small = image.scaled(200, 150)
+    inked = sum(min(QtGui.QColor(small.pixel(x, y)).getRgb()[:3]) < 235
+                for y in range(small.height()) for x in range(small.width()))
+    return inked / float(small.width() * small.height())
+
+
+def run():
+    from freecad_img2cad import client, commands, preferences, taskpanel
+
+    FreeCAD.ParamGet(preferences.PATH).SetString("PythonExecutable", os.path.join(REPO, ".venv", "bin", "python"))
+    FreeCADGui.activateWorkbench("Img2CADWorkbench")
+    FreeCADGui.runCommand("Img2CAD_StartServer")
+    connection, started = preferences.connect(start=False)
+    with connection:
+        check(connection.call("health")["status"] == "ok", "the Start command started a server at %s" % connection.address)
+
+    doc = FreeCAD.newDocument("panel")
+    FreeCADGui.runCommand("Img2CAD_ImageToCAD")
+    panel = taskpanel.current
+    check(panel is not None and FreeCADGui.Control.activeDialog(), "the Image to CAD command opened the panel")
+    check("running" in panel.status.text(), "the panel shows the server status: %r" % panel.status.text())
+    panel.set_image(PHOTO)
+    check(panel.preview.pixmap() is not None and not panel.preview.pixmap().isNull(), "the photo is previewed")
+    panel.category.setCurrentText("chair")
+    panel.candidates.setValue(2)
+    started = time.monotonic()
+    panel.start()
+    check(panel.busy() and not panel.predict_button.isEnabled(), "the request runs in a worker thread")
+    gap = wait_while(panel.busy, REQUEST_LIMIT_S)
+    seconds = time.monotonic() - started
+    check(gap < MAX_GUI_GAP_S, "the GUI kept handling events (longest gap %.3f s)" % gap)
+    QtGui.QApplication.processEvents()
+    check(panel.reply is not None, "candidates arrived in %.1f s: %s" % (seconds, panel.progress_text.text()))
+    count = panel.candidate_list.count()
+    check(count == len(panel.reply["candidates"]) >= 1, "%d candidate thumbnail(s) listed" % count)
+    check(not panel.candidate_list.item(0).icon().isNull(), "the first candidate has a thumbnail")
+    check(panel.overlay.pixmap() is not None and not panel.overlay.pixmap().isNull(),
+          "the model is drawn over the photo")
+    panel.overlay.pixmap().save(os.path.join(OUT, "overlay.png"))
+
+    parts = panel.selected()["parts"]
+    panel.accept()
+    QtGui.QApplication.processEvents()
+    check(not FreeCADGui.Control.activeDialog(), "OK closed the panel")
+    bodies = [o for o in doc.Objects if o.TypeId == "PartDesign::Body"]
+    check(len(bodies) == parts, "the chosen candidate was built: %d bodies for %d parts" % (len(bodies), parts))
+    check(doc.UndoNames == [commands.IMPORT_TRANSACTION], "as one undo step")
+    check(not [o.Name for o in doc.Objects if "Invalid" in o.State], "no invalid feature")
+
+    window = FreeCADGui.getMainWindow()
+    shot = QtGui.QApplication.primaryScreen().grabWindow(window.winId()).toImage()
+    shot.save(os.path.join(OUT, "panel_window.png"))
+    view = FreeCADGui.getDocument(doc.Name).activeView()
+    view_png = os.path.join(OUT, "panel_model.png")
+    view.saveImage(view_png, 800, 600, "White")
+    ink = ink_fraction(QtGui.QImage(view_png))
+    check(ink > MIN_INK, "the 3D view shows the model (%.1f%% of pixels inked)" % (100 * ink))
+
+    FreeCADGui.runCommand("Img2CAD_ImageToCAD")
+    second = taskpanel.current
+    second.set_image(PHOTO)
+    second.candidates.setValue(8)
+    second.start()
+    wait_while(lambda: second.progress.value() == 0 and second.busy(), 60)
+    second.cancel()
+    check(not second.busy() and second.predict_button.isEnabled(), "Cancel stopped the request at once")
+    second.reject()
+    connection, _ = preferences.connect(start=False)
+    with connection:
+        health = connection.call("health")
+    check(health["status"] == "ok", "the server survived the cancelled request")
+
+    FreeCADGui.runCommand("Img2CAD_StopServer")
+    time.sleep(1.0)
+    try:
+        preferences.connect(start=False, timeout=2)[0].call("health", timeout=2)
+        stopped = False
+    except (client.ConnectionFailed, client.ServerError):
+        stopped = True
+    check(stopped, "the Stop command stopped the server")
+    return {"request_seconds": round(seconds, 2), "gui_gap_seconds": round(gap, 3), "ink": round(ink, 4),
+            "candidates": count}
+
+
+def main():
+    result = {"ok": False}
+    try:
+        result.update(run(), ok=True)
+    except Exception as e:
+        traceback.print_exc()
+        result["error"] = "%s: %s" % (type(e).__name__, e)
+    with open(os.path.join(OUT, "result.json"), "w", encoding="utf-8") as f:
+        json.dump(result, f)
+    print("panel result:", json.dumps(result), flush=True)
+    os._exit(0 if result["ok"] else 1)
+
+
+main()

@@ -1,0 +1,289 @@
+"""The inference server over a real loopback socket: protocol errors, authentication, size
+limit, disconnects, 20 concurrent clients, cancel, busy queue, time limits, builds."""
+
+import io
+import json
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from freecad_img2cad import client, program
+from img2cad.server import auth, kernel_worker, pipeline, protocol, service
+
+TOKEN = "t0ken-for-tests"
+
+
+def box_program(width, depth=300.0, height=40.0):
+    """One rectangular seat, `width` x `depth` x `height` mm."""
+    w, d = width / 2, depth / 2
+    return {"format": "img2cad-program", "version": 1, "category": "table", "units": "mm", "parts": [{
+        "label": "top", "instance": 0, "extrusions": [{
+            "plane": {"origin": [0, 0, 0], "rotation": [0, 0, 0]},
+            "profile": {"outer": {"start": [-w, -d], "curves": [
+                {"type": "line", "end": [w, -d]}, {"type": "line", "end": [w, d]},
+                {"type": "line", "end": [-w, d]}, {"type": "line", "end": [-w, -d]}]}},
+            "extent": {"type": "one_sided", "distance": height}, "operation": "new"}]}]}
+
+
+def photo_bytes():
+    image = np.full((120, 160, 3), 235, np.uint8)
+    image[30:100, 50:110] = (120, 70, 30)
+    buffer = io.BytesIO()
+    Image.fromarray(image).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+class Gate:
+    """A structure stage that waits until the test opens the gate, so a request is
+    reliably in flight while the test cancels it or disconnects."""
+
+    def __init__(self):
+        self.entered, self.opened = threading.Event(), threading.Event()
+        self.calls = 0
+
+    def predict(self, image, category="auto", n=1):
+        self.calls += 1
+        self.entered.set()
+        self.opened.wait(20)
+        return []
+
+
+class Untouchable:
+    def sample(self, *args, **kwargs):
+        raise AssertionError("stage 2 must not run for a cancelled request")
+
+
+@pytest.fixture(scope="module")
+def kernel():
+    worker = kernel_worker.KernelWorker()
+    worker.start()
+    yield worker
+    worker.stop()
+
+
+@pytest.fixture
+def gate():
+    g = Gate()
+    yield g
+    g.opened.set()
+
+
+def start(kernel, gate, **options):
+    models = pipeline.Models(lambda: gate, lambda category: Untouchable())
+    work = pipeline.Pipeline(models, kernel)
+    server = service.Server(TOKEN, work.methods(), models.describe, **options)
+    address = server.listen_tcp("127.0.0.1", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    return server, address
+
+
+@pytest.fixture
+def running(kernel, gate):
+    server, address = start(kernel, gate, queue_size=32)
+    yield server, address
+    server.shutdown()
+
+
+def raw(address, *lines):
+    """Send raw lines on a fresh connection; return the reply lines (decoded) until one per line."""
+    host, port = address.split(":")
+    with socket.create_connection((host, int(port)), timeout=10) as sock:
+        for line in lines:
+            sock.sendall(line + b"\n")
+        reader = sock.makefile("rb")
+        return [json.loads(reader.readline()) for _ in lines]
+
+
+def request(method, params=None, token=TOKEN, rid=1):
+    message = {"jsonrpc": "2.0", "id": rid, "method": method, "params": params or {}}
+    if token is not None:
+        message["token"] = token
+    return json.dumps(message).encode()
+
+
+def test_health_reports_the_server(running):
+    server, address = running
+    with client.Client(address, TOKEN) as c:
+        health = c.call("health")
+    assert health["status"] == "ok" and health["address"] == address
+    assert {"health", "predict", "build", "cancel"} <= set(health["methods"])
+    assert health["models"]["structure"]["loaded"] is False
+
+
+def test_malformed_lines_get_errors_and_the_connection_stays_usable(running):
+    _, address = running
+    replies = raw(address, b"{not json", b"[1, 2]", b'{"jsonrpc": "2.0", "id": 7}', b"\xff\xfe",
+                  b'{"jsonrpc": "2.0", "id": 8, "method": "health", "params": [1], "token": "x"}',
+                  request("health", rid=9))
+    codes = [r["error"]["code"] for r in replies[:5]]
+    assert codes == [protocol.PARSE_ERROR, protocol.INVALID_REQUEST, protocol.INVALID_REQUEST,
+                     protocol.PARSE_ERROR, protocol.INVALID_REQUEST]
+    assert replies[2]["id"] == 7 and "method" in replies[2]["error"]["message"]
+    assert replies[5]["id"] == 9 and replies[5]["result"]["status"] == "ok"
+
+
+def test_missing_or_wrong_token_is_refused(running):
+    _, address = running
+    missing, wrong, unknown = raw(address, request("health", token=None), request("health", token="guess"),
+                                  request("format_disk", rid=3))
+    assert missing["error"] == {"code": protocol.UNAUTHORIZED, "message": "missing token"}
+    assert wrong["error"] == {"code": protocol.UNAUTHORIZED, "message": "wrong token"}
+    assert unknown["error"]["code"] == protocol.METHOD_NOT_FOUND and "format_disk" in unknown["error"]["message"]
+    with pytest.raises(client.ServerError) as e:
+        client.Client(running[1], "guess").call("build", {"program": box_program(500)})
+    assert e.value.code == protocol.UNAUTHORIZED
+
+
+def test_oversized_message_closes_only_that_connection(kernel, gate):
+    server, address = start(kernel, gate, max_request=4096)
+    try:
+        host, port = address.split(":")
+        with socket.create_connection((host, int(port)), timeout=10) as sock:
+            sock.sendall(b'{"jsonrpc": "2.0", "id": 1, "method": "health", "token": "' + b"x" * 10000)
+            reader = sock.makefile("rb")
+            reply = json.loads(reader.readline())
+            assert reply["error"]["code"] == protocol.INVALID_REQUEST
+            assert "larger than 4096 bytes" in reply["error"]["message"]
+            assert reader.readline() == b""  # closed
+        with client.Client(address, TOKEN) as c:
+            assert c.call("health")["status"] == "ok"
+    finally:
+        server.shutdown()
+
+
+def test_twenty_concurrent_clients_each_get_their_own_build(running):
+    _, address = running
+    results, errors = {}, []
+
+    def one(width):
+        try:
+            with client.Client(address, TOKEN, timeout=60) as c:
+                assert c.call("health")["status"] == "ok"
+                results[width] = c.call("build", {"program": box_program(width), "formats": []}, timeout=60)
+        except Exception as e:  # collected: an assertion in a thread would be lost
+            errors.append(repr(e))
+
+    widths = [400.0 + 10 * i for i in range(20)]
+    threads = [threading.Thread(target=one, args=(w,)) for w in widths]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    assert errors == []
+    for width in widths:
+        assert results[width]["volume"] == pytest.approx(width * 300 * 40, rel=1e-6)
+        assert results[width]["solids"] == 1
+
+
+def test_build_returns_stl_and_step_and_names_bad_fields(running):
+    _, address = running
+    with client.Client(address, TOKEN, timeout=60) as c:
+        built = c.call("build", {"program": box_program(500), "formats": ["stl", "step"]})
+        assert built["step"].startswith("ISO-10303-21")
+        import base64
+        stl = base64.b64decode(built["stl"])
+        assert len(stl) == 84 + 50 * int.from_bytes(stl[80:84], "little") and built["watertight"]
+        bad = box_program(500)
+        bad["parts"][0]["extrusions"][0]["extent"]["distance"] = -5
+        with pytest.raises(client.ServerError) as e:
+            c.call("build", {"program": bad})
+        assert e.value.code == protocol.BAD_INPUT and "parts[0].extrusions[0].extent.distance" in e.value.message
+        with pytest.raises(client.ServerError) as e:
+            c.call("build", {"program": box_program(500), "formats": ["exe"]})
+        assert e.value.code == protocol.INVALID_PARAMS and "exe" in e.value.message
+
+
+def predict_in_background(address, params, replies):
+    c = client.Client(address, TOKEN, timeout=30)
+    progress = []
+
+    def run():
+        try:
+            replies.append(c.call("predict", params, progress=progress.append, timeout=30))
+        except (client.ServerError, client.ConnectionFailed) as e:
+            replies.append(e)
+
+    thread = threading.Thread(target=run)
+    thread.start()
+    return c, thread, progress
+
+
+def test_cancel_from_a_second_connection(running, gate):
+    server, address = running
+    replies = []
+    import base64
+    params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "name": "desk.png"}
+    c, thread, progress = predict_in_background(address, params, replies)
+    assert gate.entered.wait(20)
+    job = progress[0]["job"]
+    assert [p["stage"] for p in progress[:3]] == ["queued", "decode", "preprocess"]
+    with client.Client(address, TOKEN) as other:
+        assert other.call("cancel", {"job": job}) == {"job": job, "cancelled": True}
+        assert other.call("cancel", {"job": 10 ** 6})["cancelled"] is False
+    gate.opened.set()
+    thread.join(30)
+    c.close()
+    assert isinstance(replies[0], client.ServerError) and replies[0].code == protocol.CANCELLED
+    assert server.jobs == {}
+
+
+def test_client_disconnecting_mid_request_cancels_it(running, gate):
+    server, address = running
+    replies = []
+    c, thread, _ = predict_in_background(address, {"image_base64": __import__("base64").b64encode(photo_bytes()).decode()},
+                                         replies)
+    assert gate.entered.wait(20)
+    c.abort()
+    thread.join(10)
+    assert isinstance(replies[0], client.ConnectionFailed)
+    deadline = time.monotonic() + 5
+    while server.jobs and time.monotonic() < deadline:
+        gate.opened.set()
+        time.sleep(0.05)
+    assert server.jobs == {}
+    with client.Client(address, TOKEN) as again:
+        assert again.call("health")["queue"] == {"waiting": 0, "limit": 32, "running": False}
+
+
+def test_full_queue_answers_busy_and_time_limit_stops_work(kernel, gate):
+    server, address = start(kernel, gate, queue_size=1, time_limit=30)
+    try:
+        import base64
+        params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "time_limit": 0.5}
+        replies = []
+        first, t1, _ = predict_in_background(address, params, replies)
+        assert gate.entered.wait(20)
+        second, t2, _ = predict_in_background(address, {"image": "/nonexistent.png"}, replies)
+        time.sleep(0.3)  # the second waits in the queue (its only place)
+        with client.Client(address, TOKEN) as third:
+            with pytest.raises(client.ServerError) as e:
+                third.call("build", {"program": box_program(500)})
+            assert e.value.code == protocol.BUSY
+        time.sleep(0.5)
+        gate.opened.set()
+        t1.join(30)
+        t2.join(30)
+        codes = sorted(r.code for r in replies)
+        assert codes == sorted([protocol.TIME_LIMIT, protocol.BAD_INPUT])  # over time; a missing file
+        assert any("/nonexistent.png" in r.message for r in replies)
+        first.close()
+        second.close()
+    finally:
+        server.shutdown()
+
+
+def test_remote_peers_are_refused_and_the_token_file_is_private(tmp_path, running):
+    server, _ = running
+    a, b = socket.socketpair()
+    server.handle_connection(a, ("192.0.2.7", 40000))  # returns at once without reading
+    a.close()
+    assert b.recv(10) == b""
+    with pytest.raises(ValueError, match="--allow-remote"):
+        auth.check_bind_host("0.0.0.0", allow_remote=False)
+    token, path = auth.create_token_file("t.token", str(tmp_path))
+    assert (tmp_path / "t.token").stat().st_mode & 0o777 == 0o600
+    assert client.read_token(path) == token and len(token) == 64

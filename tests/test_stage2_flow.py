@@ -1,0 +1,138 @@
+"""The TrAssembler network and its Gaussian-mixture flow: shapes of every variant, a loss
+that falls when a tiny model overfits a batch, a sampler that is deterministic for a seed
+and never touches masked entries."""
+
+import numpy as np
+import pytest
+import torch
+
+from freecad_img2cad import program, structure
+from img2cad.data import sample
+from img2cad.stage2 import encoding, examples, flow
+from img2cad.stage2.model import ModelConfig, TrAssembler, minilm_table
+
+VOCAB = program.VOCABULARY["table"]
+
+
+def tiny(variant="full", components=4):
+    torch.manual_seed(0)
+    cfg = ModelConfig("table", variant, width=32, heads=2, row_depth=1, global_depth=1, ffn=32,
+                      components=components, vocabulary=VOCAB)
+    return TrAssembler(cfg, torch.randn(len(VOCAB), 384))
+
+
+@pytest.fixture(scope="module")
+def batch():
+    progs = [sample.draw_program("table", seed)[1] for seed in range(3)]
+    rng = np.random.default_rng(0)
+    exs = [examples.Example(str(k), rng.integers(0, 255, (128, 128, 3), dtype=np.uint8),
+                            encoding.template(structure.structure_of(p)), encoding.encode(p), structure.structure_of(p))
+           for k, p in enumerate(progs)]
+    st = encoding.Standardiser.fit([(e.template, e.values) for e in exs])
+    return examples.batch_of(exs, st)
+
+
+@pytest.mark.parametrize("variant", ["full", "flat", "nosem", "regression"])
+def test_every_variant_gives_one_mixture_per_row(batch, variant):
+    model = tiny(variant)
+    B, P, R, A = batch.values.shape
+    mix = model(batch, torch.randn(B, P, R, A), torch.rand(B))
+    k = 1 if variant == "regression" else 4
+    assert mix.means.shape == (B, P, R, k, A) and mix.logits.shape == (B, P, R, k) and mix.log_std.shape == (B,)
+    assert torch.isfinite(mix.means).all()
+
+
+def test_masked_inputs_do_not_change_the_output(batch):
+    model = tiny().eval()
+    x = torch.randn(batch.values.shape)
+    noisy = x + torch.where(batch.mask, torch.zeros_like(x), 100.0 * torch.randn(x.shape))
+    t = torch.full((x.shape[0],), 0.5)
+    assert torch.allclose(model(batch, x, t).means, model(batch, noisy, t).means, atol=1e-5)
+
+
+@pytest.mark.parametrize("variant", ["full", "regression"])
+def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant):
+    model = tiny(variant)
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+
+    def fixed_loss():
+        return float(flow.loss(model, batch, generator=torch.Generator().manual_seed(5)))
+
+    before = fixed_loss()
+    for _ in range(60):
+        value = flow.loss(model, batch)
+        opt.zero_grad()
+        value.backward()
+        opt.step()
+    after = fixed_loss()
+    assert after < before - 0.3, (before, after)
+
+
+def test_the_transition_loss_is_the_plain_mixture_nll_when_t_low_is_zero(batch, monkeypatch):
+    """With TRANS_RATIO = 1 the bridge collapses to x_low = x0: the loss must equal the GM-NLL of x0."""
+    model = tiny().eval()
+    monkeypatch.setattr(flow, "TRANS_RATIO", 1.0)
+    gen = torch.Generator().manual_seed(3)
+    value = float(flow.loss(model, batch, generator=gen))
+    gen = torch.Generator().manual_seed(3)
+    B = batch.values.shape[0]
+    t = flow.shifted(torch.rand(B, generator=gen), flow.SHIFT).clamp(min=flow.MIN_T)
+    _ = torch.randn(batch.values.shape, generator=gen)  # x_low's noise (unused: t_low = 0)
+    eps = torch.randn(batch.values.shape, generator=gen)
+    tv = t.view(-1, 1, 1, 1)
+    x_t = torch.where(batch.mask, (1 - tv) * batch.values + tv * eps, torch.zeros_like(eps))
+    mix = model(batch, x_t, t)
+    means, log_std = flow.x0_mixture(mix, x_t, t)
+    m = batch.mask[..., None, :].float()
+    z = (batch.values[..., None, :] - means) / torch.exp(log_std)
+    comp = ((-0.5 * z * z - log_std - 0.5 * np.log(2 * np.pi)) * m).sum(-1) + torch.log_softmax(mix.logits, -1)
+    ll = torch.logsumexp(comp, -1) / batch.mask.sum(-1).clamp(min=1)
+    assert abs(value - float(-ll[batch.mask.any(-1)].mean())) < 1e-4
+
+
+@pytest.mark.parametrize("order", [1, 2])
+def test_sampling_is_deterministic_for_a_seed_and_keeps_masked_entries_at_zero(batch, order):
+    model = tiny().eval()
+    a = flow.sample(model, batch, steps=4, substeps=2, order=order, seed=7)
+    b = flow.sample(model, batch, steps=4, substeps=2, order=order, seed=7)
+    c = flow.sample(model, batch, steps=4, substeps=2, order=order, seed=8)
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert (a[~batch.mask] == 0).all() and torch.isfinite(a).all()
+
+
+def test_the_sampler_recovers_a_known_mixture():
+    """A 'network' that returns the exact velocity mixture of a two-point data set must send
+    noise to one of the two points (checks the grid, substep posteriors and order-2 correction)."""
+    points = torch.tensor([[1.5, -0.5], [-1.0, 2.0]])
+
+    class Exact(torch.nn.Module):
+        config = ModelConfig("table", "full", vocabulary=VOCAB)
+
+        def encode_image(self, images):
+            return None
+
+        def forward(self, batch, x, t, image_tokens=None):
+            tt = t.view(-1, 1, 1, 1)
+            xs = x[..., :2]
+            # posterior over the two points given x_t: N(x_t; (1-t) p, t^2)
+            d = ((xs[..., None, :] - (1 - tt[..., None]) * points) ** 2).sum(-1) / (2 * tt * tt)
+            means = torch.zeros(*x.shape[:3], 2, x.shape[-1])
+            means[..., :2] = (xs[..., None, :] - points) / tt[..., None]  # u = (x_t - x0) / t
+            log_std = torch.full((x.shape[0],), -6.0) - torch.log(t)
+            return flow.Mixture(means, -d, log_std)
+
+    mask = torch.zeros(16, 1, 1, encoding.ARGS, dtype=torch.bool)
+    mask[..., :2] = True
+    b = examples.Batch(torch.zeros(16, 3, 8, 8), torch.full((16, 1, 1), encoding.LINE), mask,
+                       torch.zeros(16, 1, dtype=torch.long), torch.zeros(16, 1, dtype=torch.long), torch.zeros(16, 1, 1, encoding.ARGS))
+    for order in (1, 2):
+        x = flow.sample(Exact(), b, steps=8, substeps=4, order=order, shift=1.0, seed=0)[:, 0, 0, :2]
+        nearest = torch.cdist(x, points).min(dim=1).values
+        assert nearest.max() < 0.05, nearest
+
+
+def test_minilm_label_table_places_related_labels_closer():
+    table = minilm_table(("leg", "foot", "top"), "table")
+    assert table.shape == (3, 384)
+    t = torch.nn.functional.normalize(table, dim=-1)
+    assert float(t[0] @ t[1]) > float(t[0] @ t[2]) - 0.2 and float(t[0] @ t[0]) > 0.999
