@@ -1,8 +1,10 @@
 """The inference server over a real loopback socket: protocol errors, authentication, size
 limit, disconnects, 20 concurrent clients, cancel, busy queue, time limits, builds."""
 
+import base64
 import io
 import json
+import os
 import socket
 import threading
 import time
@@ -11,7 +13,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from freecad_img2cad import client, program
+from freecad_img2cad import client
 from img2cad.server import auth, kernel_worker, pipeline, protocol, service
 
 TOKEN = "t0ken-for-tests"
@@ -30,6 +32,7 @@ def box_program(width, depth=300.0, height=40.0):
 
 
 def photo_bytes():
+    """A small PNG: a brown block on a light backdrop."""
     image = np.full((120, 160, 3), 235, np.uint8)
     image[30:100, 50:110] = (120, 70, 30)
     buffer = io.BytesIO()
@@ -184,7 +187,6 @@ def test_build_returns_stl_and_step_and_names_bad_fields(running):
     with client.Client(address, TOKEN, timeout=60) as c:
         built = c.call("build", {"program": box_program(500), "formats": ["stl", "step"]})
         assert built["step"].startswith("ISO-10303-21")
-        import base64
         stl = base64.b64decode(built["stl"])
         assert len(stl) == 84 + 50 * int.from_bytes(stl[80:84], "little") and built["watertight"]
         bad = box_program(500)
@@ -215,7 +217,6 @@ def predict_in_background(address, params, replies):
 def test_cancel_from_a_second_connection(running, gate):
     server, address = running
     replies = []
-    import base64
     params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "name": "desk.png"}
     c, thread, progress = predict_in_background(address, params, replies)
     assert gate.entered.wait(20)
@@ -234,7 +235,7 @@ def test_cancel_from_a_second_connection(running, gate):
 def test_client_disconnecting_mid_request_cancels_it(running, gate):
     server, address = running
     replies = []
-    c, thread, _ = predict_in_background(address, {"image_base64": __import__("base64").b64encode(photo_bytes()).decode()},
+    c, thread, _ = predict_in_background(address, {"image_base64": base64.b64encode(photo_bytes()).decode()},
                                          replies)
     assert gate.entered.wait(20)
     c.abort()
@@ -252,7 +253,6 @@ def test_client_disconnecting_mid_request_cancels_it(running, gate):
 def test_full_queue_answers_busy_and_time_limit_stops_work(kernel, gate):
     server, address = start(kernel, gate, queue_size=1, time_limit=30)
     try:
-        import base64
         params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "time_limit": 0.5}
         replies = []
         first, t1, _ = predict_in_background(address, params, replies)
@@ -287,3 +287,38 @@ def test_remote_peers_are_refused_and_the_token_file_is_private(tmp_path, runnin
     token, path = auth.create_token_file("t.token", str(tmp_path))
     assert (tmp_path / "t.token").stat().st_mode & 0o777 == 0o600
     assert client.read_token(path) == token and len(token) == 64
+
+
+def test_connections_beyond_the_limit_are_told_busy(kernel, gate):
+    server, address = start(kernel, gate, max_connections=2)
+    try:
+        held = [client.Client(address, TOKEN) for _ in range(2)]
+        for c in held:
+            assert c.call("health")["status"] == "ok"  # both are being served now
+        reply = raw(address, request("health"))[0]
+        assert reply["error"]["code"] == protocol.BUSY and "too many open connections" in reply["error"]["message"]
+        held.pop().close()
+        time.sleep(0.2)
+        with client.Client(address, TOKEN) as again:
+            assert again.call("health")["status"] == "ok"
+        for c in held:
+            c.close()
+    finally:
+        server.shutdown()
+
+
+def test_unix_socket_is_private_and_serves(kernel, gate, tmp_path):
+    models = pipeline.Models(lambda: gate, lambda category: Untouchable())
+    server = service.Server(TOKEN, pipeline.Pipeline(models, kernel).methods(), models.describe)
+    path = str(tmp_path / "img2cad.sock")
+    address = server.listen_unix(path)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        assert address == "unix:" + path and os.stat(path).st_mode & 0o777 == 0o600
+        with client.Client(address, TOKEN) as c:
+            assert c.call("health")["address"] == address
+    finally:
+        server.shutdown()
+        thread.join(10)
+    assert not os.path.exists(path)  # removed when the server stops

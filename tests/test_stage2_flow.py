@@ -9,7 +9,7 @@ import torch
 from freecad_img2cad import program, structure
 from img2cad.data import sample
 from img2cad.stage2 import encoding, examples, flow
-from img2cad.stage2.model import ModelConfig, TrAssembler, minilm_table
+from img2cad.stage2.model import Mixture, ModelConfig, TrAssembler, minilm_table
 
 VOCAB = program.VOCABULARY["table"]
 
@@ -56,7 +56,8 @@ def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant):
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
 
     def fixed_loss():
-        return float(flow.loss(model, batch, generator=torch.Generator().manual_seed(5)))
+        with torch.no_grad():
+            return float(flow.loss(model, batch, generator=torch.Generator().manual_seed(5)))
 
     before = fixed_loss()
     for _ in range(60):
@@ -119,7 +120,7 @@ def test_the_sampler_recovers_a_known_mixture():
             means = torch.zeros(*x.shape[:3], 2, x.shape[-1])
             means[..., :2] = (xs[..., None, :] - points) / tt[..., None]  # u = (x_t - x0) / t
             log_std = torch.full((x.shape[0],), -6.0) - torch.log(t)
-            return flow.Mixture(means, -d, log_std)
+            return Mixture(means, -d, log_std)
 
     mask = torch.zeros(16, 1, 1, encoding.ARGS, dtype=torch.bool)
     mask[..., :2] = True

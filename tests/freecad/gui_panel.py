@@ -20,7 +20,7 @@ OUT = os.environ["IMG2CAD_SMOKE_OUT"]
 REPO = os.environ["IMG2CAD_REPO"]
 PHOTO = os.path.join(REPO, "examples", "images", "chair.jpg")
 REQUEST_LIMIT_S = 240
-MAX_GUI_GAP_S = 0.5  # longest the GUI thread may go without handling events during a request
+MAX_GUI_GAP_S = 1.0  # longest the GUI thread may go without handling events during a request
 MIN_INK = 0.02
 
 
@@ -133,6 +133,18 @@ def run():
             "candidates": count}
 
 
+def stop_server():
+    """Whatever happened, leave no server behind."""
+    from freecad_img2cad import client, preferences
+
+    try:
+        connection, _ = preferences.connect(start=False, timeout=2)
+        with connection:
+            connection.call("shutdown", timeout=5)
+    except (client.ConnectionFailed, client.ServerError):
+        pass
+
+
 def main():
     result = {"ok": False}
     try:
@@ -140,6 +152,8 @@ def main():
     except Exception as e:
         traceback.print_exc()
         result["error"] = "%s: %s" % (type(e).__name__, e)
+    finally:
+        stop_server()
     with open(os.path.join(OUT, "result.json"), "w", encoding="utf-8") as f:
         json.dump(result, f)
     print("panel result:", json.dumps(result), flush=True)

@@ -3,7 +3,8 @@
 # Passes only if FreeCAD exits 0 within the time limit AND the script's result file says ok
 # (FreeCAD's exit code alone proves nothing). Uses $FREECAD_USER_HOME when set (scripts/test.sh
 # links the checkout there as Mod/Img2CAD), else a scratch one with that link.
-# Keeps the screenshot when IMG2CAD_SMOKE_OUT names a folder.
+# Then, when the shipped weights exist, tests/freecad/gui_panel.py drives the Image to CAD panel.
+# Keeps the screenshots when IMG2CAD_SMOKE_OUT names a folder (the panel's in its panel/).
 set -uo pipefail
 root=$(cd "$(dirname "$0")/../.." && pwd)
 limit=${IMG2CAD_SMOKE_TIMEOUT:-180}
@@ -16,19 +17,36 @@ if [ -z "${FREECAD_USER_HOME:-}" ]; then
   ln -s "$root" "$FREECAD_USER_HOME/Mod/Img2CAD"
 fi
 export IMG2CAD_SMOKE_OUT="${IMG2CAD_SMOKE_OUT:-$scratch/out}"
-mkdir -p "$IMG2CAD_SMOKE_OUT"
-rm -f "$IMG2CAD_SMOKE_OUT/result.json"
 export IMG2CAD_REPO="$root" QTWEBENGINE_DISABLE_SANDBOX=1
+# The panel test starts its own inference server; its token and discovery files stay in here.
+export IMG2CAD_RUNTIME_DIR="$scratch/run"
 
-timeout -k 10 "$limit" xvfb-run -a -s "-screen 0 1600x1000x24" \
-  freecad "$root/tests/freecad/gui_smoke.py" >"$scratch/log" 2>&1
-rc=$?
-grep '^ok:\|^smoke result:' "$scratch/log"
-if [ "$rc" -eq 0 ] && grep -q '"ok": true' "$IMG2CAD_SMOKE_OUT/result.json" 2>/dev/null; then
-  echo "gui smoke: passed"
-  exit 0
+# run_gui NAME SCRIPT OUT: FreeCAD runs SCRIPT as a macro; passes if it exits 0 and OUT/result.json says ok.
+run_gui() {
+  local name=$1 script=$2 out=$3
+  mkdir -p "$out"
+  rm -f "$out/result.json"
+  IMG2CAD_SMOKE_OUT="$out" timeout -k 10 "$limit" xvfb-run -a -s "-screen 0 1600x1000x24" \
+    freecad "$script" >"$scratch/$name.log" 2>&1
+  local rc=$?
+  grep '^ok:\|result:' "$scratch/$name.log"
+  if [ "$rc" -eq 0 ] && grep -q '"ok": true' "$out/result.json" 2>/dev/null; then
+    echo "$name: passed"
+    return 0
+  fi
+  [ "$rc" -eq 124 ] && echo "$name: FreeCAD did not finish within $limit s" >&2
+  echo "$name: FAILED (exit code $rc); last lines of the FreeCAD log:" >&2
+  tail -n 40 "$scratch/$name.log" >&2
+  return 1
+}
+
+status=0
+run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" || status=1
+# The Image to CAD panel needs the shipped model weights (stage 1 and the chair assembler).
+weights="$root/inference/img2cad/weights"
+if [ -f "$weights/structure-builtin.safetensors" ] && [ -f "$weights/assembler-chair.safetensors" ]; then
+  run_gui "gui panel" "$root/tests/freecad/gui_panel.py" "$IMG2CAD_SMOKE_OUT/panel" || status=1
+else
+  echo "gui panel: SKIPPED (no shipped weights in $weights)"
 fi
-[ "$rc" -eq 124 ] && echo "gui smoke: FreeCAD did not finish within $limit s" >&2
-echo "gui smoke: FAILED (exit code $rc); last lines of the FreeCAD log:" >&2
-tail -n 40 "$scratch/log" >&2
-exit 1
+exit $status

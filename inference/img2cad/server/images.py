@@ -43,7 +43,7 @@ def load(source, name=None):
             return _rgb_and_alpha(image)
     except UnidentifiedImageError:
         raise ImageError("%s: not an image file (or a format that cannot be read)" % name) from None
-    except Image.DecompressionBombError as e:
+    except Image.DecompressionBombError:
         raise ImageError("%s: refused: its header claims more pixels than the limit of %d (a decompression "
                          "bomb?)" % (name, MAX_PIXELS)) from None
     except (OSError, SyntaxError, ValueError) as e:

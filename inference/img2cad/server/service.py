@@ -13,6 +13,7 @@ with the right token.
 import itertools
 import os
 import queue
+import select
 import socket
 import socketserver
 import sys
@@ -26,6 +27,8 @@ from .protocol import RpcError
 VERSION = 1
 DEFAULT_QUEUE = 8
 DEFAULT_TIME_LIMIT = 120.0  # s per request, from its arrival
+DEFAULT_CONNECTIONS = 64  # open at once; more are answered "busy" and closed
+SEND_TIMEOUT_S = 30.0  # a client that stops reading for this long is dropped, not waited for
 WAIT_POLL_S = 0.05
 IMMEDIATE = ("health", "cancel", "shutdown")
 
@@ -62,7 +65,10 @@ class Job:
 
 
 class Connection:
-    """Writes to one client from several threads; remembers when the client has gone."""
+    """Writes to one client from several threads; remembers when the client has gone.
+
+    Sends never block longer than SEND_TIMEOUT_S: the worker thread sends progress, and a
+    client that stops reading must not stall everybody else's requests."""
 
     def __init__(self, sock):
         self.sock = sock
@@ -73,8 +79,15 @@ class Connection:
         with self.lock:
             if not self.alive:
                 return False
+            view, deadline = memoryview(data), time.monotonic() + SEND_TIMEOUT_S
             try:
-                self.sock.sendall(data)
+                while view:
+                    try:
+                        view = view[self.sock.send(view, socket.MSG_DONTWAIT):]
+                    except BlockingIOError:
+                        left = deadline - time.monotonic()
+                        if left <= 0 or not select.select([], [self.sock], [], left)[1]:
+                            raise OSError("the client stopped reading")
             except OSError:
                 self.alive = False
         return self.alive
@@ -87,7 +100,8 @@ class Server:
     what `health` reports about the models."""
 
     def __init__(self, token, methods, describe=dict, queue_size=DEFAULT_QUEUE, time_limit=DEFAULT_TIME_LIMIT,
-                 max_request=protocol.MAX_REQUEST_BYTES, allow_remote=False, log=sys.stderr):
+                 max_request=protocol.MAX_REQUEST_BYTES, max_connections=DEFAULT_CONNECTIONS, allow_remote=False,
+                 log=sys.stderr):
         self.token, self.methods, self.describe = token, dict(methods), describe
         self.time_limit, self.max_request, self.allow_remote, self.log = time_limit, max_request, allow_remote, log
         self.queue = queue.Queue(maxsize=queue_size)
@@ -99,6 +113,7 @@ class Server:
         self.socket_server = None
         self.address = None
         self.stopping = threading.Event()
+        self.connection_slots = threading.BoundedSemaphore(max_connections)
         self.worker = threading.Thread(target=self._work, name="img2cad-worker", daemon=True)
         self.worker.start()
 
@@ -157,6 +172,15 @@ class Server:
         if isinstance(peer, tuple) and not (self.allow_remote or auth.is_loopback(peer[0])):
             self.log.write("refused a connection from %s (not a loopback address)\n" % peer[0])
             return
+        if not self.connection_slots.acquire(blocking=False):
+            Connection(sock).send(protocol.error_line(None, protocol.BUSY, "too many open connections; try again later"))
+            return
+        try:
+            self._serve_connection(sock)
+        finally:
+            self.connection_slots.release()
+
+    def _serve_connection(self, sock):
         connection = Connection(sock)
         reader = protocol.LineReader(sock, self.max_request)
         while connection.alive and not self.stopping.is_set():

@@ -18,7 +18,10 @@ def add_train_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--size", type=int, default=96, help="model input size in pixels (a multiple of 8)")
+    p.add_argument("--size", type=int, default=64, help="model input size in pixels (a multiple of 8)")
+    p.add_argument("--width", type=int, default=128, help="transformer width")
+    p.add_argument("--layers", type=int, default=3, help="decoder layers")
+    p.add_argument("--ffn", type=int, default=256, help="decoder feed-forward size")
     p.add_argument("--eval-every", type=int, default=500, metavar="STEPS")
     p.add_argument("--category", default="all", choices=("all", "chair", "table", "storagefurniture"))
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -29,10 +32,13 @@ def main(args):
     from ..data import dataset
     from . import predictor, train
 
-    for name, low in (("steps", 1), ("batch", 1), ("eval_every", 1), ("threads", 1), ("size", 32)):
+    for name, low in (("steps", 1), ("batch", 1), ("eval_every", 1), ("threads", 1), ("size", 32), ("width", 8), ("layers", 1), ("ffn", 8)):
         if getattr(args, name) < low:
             print("error: --%s must be at least %d" % (name.replace("_", "-"), low), file=sys.stderr)
             return 2
+    if args.width % 4:
+        print("error: --width must be a multiple of 4 (the attention heads), got %d" % args.width, file=sys.stderr)
+        return 2
     if args.size % 8:
         print("error: --size must be a multiple of 8, got %d" % args.size, file=sys.stderr)
         return 2
@@ -41,7 +47,8 @@ def main(args):
     try:
         train.train(args.data, args.out, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
                     resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
-                    threads=args.threads, command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+                    threads=args.threads, model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn},
+                    command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 1

@@ -15,11 +15,11 @@ from torch import nn
 @dataclass(frozen=True)
 class ModelConfig:
     vocab_size: int
-    image_size: int = 96
+    image_size: int = 64
     width: int = 128
-    layers: int = 4
+    layers: int = 3
     heads: int = 4
-    ffn: int = 384
+    ffn: int = 256
     max_len: int = 512
     dropout: float = 0.1
 

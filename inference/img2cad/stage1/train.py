@@ -25,7 +25,7 @@ from . import predictor, tokens
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "structure-builtin.safetensors"
 WARMUP = 300
-VAL_EXAMPLES = 240
+VAL_EXAMPLES = 120
 
 
 @dataclass(frozen=True)
@@ -150,7 +150,7 @@ def val_subset(val, count, seed):
                     [val.views[i] for i in chosen], [val.records[i] for i in chosen])
 
 
-def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=96, eval_every=500,
+def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=64, eval_every=500,
           category="all", threads=1, model_options=None, command=None, log=None):
     """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record."""
     import torch
@@ -174,7 +174,7 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=9
     generator = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     record = {"step": 0, "val_exact": -1.0, "val_loss": float("inf")}
-    step = 0
+    step, history = 0, []  # history: the commands (and data) of each stretch of a resumed run
     ckpt_path = os.path.join(out, CHECKPOINT)
     if resume and os.path.exists(ckpt_path):
         state = torch.load(ckpt_path, weights_only=False)
@@ -186,12 +186,13 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=9
         generator.set_state(state["generator"])
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
-        step, record = state["step"], state["best"]
+        step, record, history = state["step"], state["best"], state["history"]
         log("resumed from %s at step %d" % (ckpt_path, step))
     log("model: %d parameters, image %d px" % (parameter_count(model), size))
     config = predictor.model_config(cfg, vocab, limits)
-    config["training"] = {"command": command, "data": [_data_settings(r) for r in roots], "seed": seed, "steps": steps,
-                          "batch": batch, "lr": lr, "category": category}
+    history.append({"from_step": step, "command": command, "data": [_data_settings(r) for r in roots]})
+    config["training"] = {"history": history, "seed": seed, "steps": steps, "batch": batch, "lr": lr,
+                          "category": category}
     pad = vocab.id(tokens.PAD)
     model.train()
     order, cursor = rng.permutation(len(train_set.ids)), 0
@@ -225,21 +226,21 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=9
                 record = {"step": step, "val_exact": exact, "val_loss": vloss}
                 config["training"]["selected"] = record
                 predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
-            _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg)
+            _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history)
             tick = time.monotonic()
     log("best: step %d, val exact %.3f, val loss %.4f -> %s" % (record["step"], record["val_exact"], record["val_loss"],
                                                               os.path.join(out, WEIGHTS)))
     return record
 
 
-def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg):
+def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg, history):
     import torch
 
     from freecad_img2cad import files
 
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
              "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step, "best": record,
-             "model_config": cfg.to_dict()}
+             "model_config": cfg.to_dict(), "history": history}
     with files.atomic_path(path) as tmp:
         torch.save(state, tmp)
 

@@ -1,0 +1,104 @@
+"""Speed and memory of the server as a user meets them:
+``python -m img2cad.server.benchmark IMAGE... [--runs N] [--category CAT]`` prints JSON with
+the cold start (process start -> address line -> models loaded -> first answer), the warm
+latency per image (median of N predict calls, one candidate, STL + STEP, CAD build included)
+and the resident memory of the server and its kernel child."""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+from freecad_img2cad import client
+
+READY_LIMIT_S = 600
+
+
+def rss_mb(pid, field="VmRSS"):
+    """Resident (or, with VmHWM, peak resident) memory of `pid` and its children, in MB."""
+    total = 0
+    for p in [pid] + _children(pid):
+        try:
+            with open("/proc/%d/status" % p) as f:
+                total += next(int(line.split()[1]) for line in f if line.startswith(field + ":"))
+        except (OSError, StopIteration):
+            pass
+    return round(total / 1024.0, 1)
+
+
+def _children(pid):
+    found = []
+    for task in os.listdir("/proc/%d/task" % pid):
+        try:
+            with open("/proc/%d/task/%s/children" % (pid, task)) as f:
+                found += [int(c) for c in f.read().split()]
+        except OSError:
+            pass
+    return found + [g for c in found for g in _children(c)]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m img2cad.server.benchmark", description=__doc__.split("\n\n")[0])
+    p.add_argument("images", nargs="+")
+    p.add_argument("--runs", type=int, default=5)
+    p.add_argument("--category", default="auto")
+    args = p.parse_args(argv)
+    os.environ["IMG2CAD_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="img2cad-bench-")
+    started = time.monotonic()
+    process, address, token_file = client.start_server(sys.executable)
+    first_line = time.monotonic() - started
+    try:
+        with client.Client.from_token_file(address, token_file) as c:
+            ready = _wait_for_models(c, args.category)
+            loaded = time.monotonic() - started
+            mark = time.monotonic()
+            params = {"category": args.category, "candidates": 1, "formats": ["stl", "step"]}
+            c.call("predict", dict(params, image=os.path.abspath(args.images[0])), timeout=READY_LIMIT_S)
+            first_answer = time.monotonic() - mark
+            per_image, stages = {}, {}
+            for image in args.images:
+                times = []
+                for _ in range(args.runs):
+                    mark = time.monotonic()
+                    reply = c.call("predict", dict(params, image=os.path.abspath(image)), timeout=READY_LIMIT_S)
+                    times.append(time.monotonic() - mark)
+                    for stage, seconds in reply["seconds"].items():
+                        stages.setdefault(stage, []).append(seconds)
+                per_image[image] = round(statistics.median(times), 3)
+            result = {
+                "cold_start_s": {"address_line": round(first_line, 3), "models_loaded": round(loaded, 3),
+                                 "first_predict": round(first_answer, 3), "models": ready},
+                "warm_latency_s": {"median_over_images": round(statistics.median(per_image.values()), 3),
+                                   "per_image": per_image, "runs_per_image": args.runs,
+                                   "stage_medians": {k: round(statistics.median(v), 4) for k, v in stages.items()}},
+                "memory_mb": {"rss": rss_mb(process.pid), "peak_rss": rss_mb(process.pid, "VmHWM")},
+                "cpus": os.cpu_count(),
+            }
+    finally:
+        process.terminate()  # the server shuts down cleanly on SIGTERM
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+    print(json.dumps(result, indent=1))
+    return 0
+
+
+def _wait_for_models(connection, category):
+    """Poll health until the structure model and the category's assembler are loaded (or failed)."""
+    wanted = ["structure"] + (["assembler:%s" % category] if category != "auto" else [])
+    deadline = time.monotonic() + READY_LIMIT_S
+    while time.monotonic() < deadline:
+        models = connection.call("health")["models"]
+        if all(models[k]["loaded"] or models[k]["error"] for k in wanted):
+            return {k: models[k] for k in wanted}
+        time.sleep(0.1)
+    raise SystemExit("the models did not load within %d s" % READY_LIMIT_S)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

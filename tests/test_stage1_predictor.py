@@ -1,0 +1,96 @@
+"""The built-in structure predictor: training command, weights files, prediction interface."""
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from freecad_img2cad import structure
+from img2cad import cli
+from img2cad.stage1 import predictor
+
+TINY = ["--width", "32", "--layers", "1", "--ffn", "32", "--batch", "4", "--size", "32"]
+
+
+def run(argv):
+    args = cli.parser().parse_args(argv)
+    return args.run(args)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("stage1")
+    for category in ("chair", "table"):
+        assert run(["data", "generate", "--category", category, "-n", "8", "--out", str(root / "data" / category),
+                    "--seed", "3", "--views", "2", "--size", "64"]) == 0
+    out = root / "run"
+    assert run(["train", "structure", "--data", str(root / "data"), "--out", str(out), "--steps", "12",
+                "--eval-every", "6"] + TINY) == 0
+    return root, out
+
+
+def test_training_writes_selected_weights_and_a_reproducible_record(trained):
+    _, out = trained
+    config = json.loads((out / "structure-builtin.json").read_text())
+    assert config["config_hash"] == predictor.config_hash(config)
+    record = config["training"]
+    assert record["history"][0]["command"].startswith("img2cad train structure")
+    assert [d["seed"] for d in record["history"][0]["data"]] == [3, 3]
+    assert record["selected"]["step"] in (6, 12)
+    assert os.path.getsize(out / "structure-builtin.safetensors") < 5e6
+
+
+def test_resume_continues_from_the_checkpoint(trained, capfd):
+    root, out = trained
+    assert run(["train", "structure", "--data", str(root / "data"), "--out", str(out), "--steps", "14",
+                "--eval-every", "7", "--resume"] + TINY) == 0
+    err = capfd.readouterr().err
+    assert "resumed from" in err and "at step 12" in err and "step 14/14" in err
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 14
+
+
+def test_predictions_parse_are_ranked_and_respect_the_category(trained):
+    _, out = trained
+    pred = predictor.load_predictor("builtin", str(out / "structure-builtin.safetensors"))
+    image = np.random.default_rng(0).integers(0, 256, (50, 70, 3), dtype=np.uint8)
+    [one] = pred.predict(image)
+    assert one.source == "builtin" and one.structure.category in ("chair", "table", "storagefurniture")
+    assert structure.parse(structure.to_text(one.structure)) == one.structure
+    ranked = pred.predict(image, "table", n=3)
+    assert len(ranked) == 3 and all(p.structure.category == "table" for p in ranked)
+    assert ranked[0].score >= ranked[1].score >= ranked[2].score
+    with pytest.raises(ValueError, match="unknown category"):
+        pred.predict(image, "sofa")
+    with pytest.raises(ValueError, match="uint8 RGB"):
+        pred.predict(image[..., 0])
+
+
+def test_missing_and_mismatched_weights_name_the_file(trained, tmp_path):
+    _, out = trained
+    with pytest.raises(predictor.WeightsError, match="nothing.safetensors: missing"):
+        predictor.load_predictor("builtin", str(tmp_path / "nothing.safetensors"))
+    config = json.loads((out / "structure-builtin.json").read_text())
+    weights = tmp_path / "w.safetensors"
+    weights.write_bytes((out / "structure-builtin.safetensors").read_bytes())
+
+    def write(cfg):
+        (tmp_path / "w.json").write_text(json.dumps(cfg))
+
+    write(dict(config, tokens=config["tokens"][:-1]))
+    with pytest.raises(predictor.WeightsError, match="w.json: its token vocabulary"):
+        predictor.load_predictor("builtin", str(weights))
+    wider = dict(config, model=dict(config["model"], width=48))
+    write(wider)
+    with pytest.raises(predictor.WeightsError, match="config_hash"):
+        predictor.load_predictor("builtin", str(weights))
+    wider["config_hash"] = predictor.config_hash(wider)
+    write(wider)
+    with pytest.raises(predictor.WeightsError, match="w.safetensors: tensors do not match.*wrong shape"):
+        predictor.load_predictor("builtin", str(weights))
+
+
+def test_train_refuses_a_folder_without_datasets(tmp_path, capsys):
+    assert run(["train", "structure", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--steps", "1"]) == 1
+    assert "no manifest.json" in capsys.readouterr().err
