@@ -15,8 +15,8 @@ from . import client, commands, preferences, program
 
 CATEGORIES = ("auto",) + program.CATEGORIES
 IMAGE_FILTER = "Images (*.jpg *.jpeg *.png *.webp *.bmp *.tif *.tiff)"
-PREVIEW_SIDE = 240
-THUMBNAIL_SIZE = QtCore.QSize(128, 96)
+PREVIEW_SIDE = 200  # px: the panel sits in the narrow combo view
+THUMBNAIL_SIZE = QtCore.QSize(96, 72)
 STATUS_TIMEOUT = 1.0  # s: the status check runs on the GUI thread, so it must be quick
 
 
@@ -136,9 +136,10 @@ class ImageToCADPanel:
         self.candidate_list.setFlow(QtGui.QListView.LeftToRight)
         self.candidate_list.setFixedHeight(THUMBNAIL_SIZE.height() + 40)
         self.candidate_list.currentRowChanged.connect(self.show_overlay)
-        self.overlay = QtGui.QLabel("the chosen model drawn over the photo appears here")
+        self.overlay = QtGui.QLabel("the photo and the chosen model drawn over it appear here")
         self.overlay.setAlignment(QtCore.Qt.AlignCenter)
         self.overlay.setWordWrap(True)
+        self.overlay.setMinimumHeight(PREVIEW_SIDE // 2)
         box.addWidget(self.candidate_list)
         box.addWidget(self.overlay)
         return group

@@ -56,7 +56,7 @@ def test_predict_returns_built_candidates_at_the_known_size(server_address):
         stl = base64.b64decode(candidate["stl"])
         assert len(stl) == 84 + 50 * int.from_bytes(stl[80:84], "little")
         overlay = Image.open(io.BytesIO(base64.b64decode(candidate["overlay"])))
-        assert overlay.size == (512, 512)
+        assert overlay.size == (1024, 512)  # the photo crop, and the model drawn over it
         assert Image.open(io.BytesIO(base64.b64decode(candidate["thumbnail"]))).format == "PNG"
     scores = [c["score"] for c in reply["candidates"]]
     assert scores == sorted(scores, reverse=True)

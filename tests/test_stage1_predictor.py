@@ -27,7 +27,7 @@ def trained(tmp_path_factory):
                     "--seed", "3", "--views", "2", "--size", "64"]) == 0
     out = root / "run"
     assert run(["train", "structure", "--data", str(root / "data"), "--out", str(out), "--steps", "12",
-                "--eval-every", "6"] + TINY) == 0
+                "--eval-every", "12"] + TINY) == 0
     return root, out
 
 
@@ -38,7 +38,7 @@ def test_training_writes_selected_weights_and_a_reproducible_record(trained):
     record = config["training"]
     assert record["history"][0]["command"].startswith("img2cad train structure")
     assert [d["seed"] for d in record["history"][0]["data"]] == [3, 3]
-    assert record["selected"]["step"] in (6, 12)
+    assert record["selected"]["step"] == 12
     assert os.path.getsize(out / "structure-builtin.safetensors") < 5e6
 
 

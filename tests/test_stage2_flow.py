@@ -12,6 +12,7 @@ from img2cad.stage2 import encoding, examples, flow
 from img2cad.stage2.model import Mixture, ModelConfig, TrAssembler, minilm_table
 
 VOCAB = program.VOCABULARY["table"]
+torch.set_num_threads(1)  # tiny models: threads only add contention on a shared machine
 
 
 def tiny(variant="full", components=4):

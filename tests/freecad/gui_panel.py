@@ -88,6 +88,11 @@ def run():
     check(panel.overlay.pixmap() is not None and not panel.overlay.pixmap().isNull(),
           "the model is drawn over the photo")
     panel.overlay.pixmap().save(os.path.join(OUT, "overlay.png"))
+    window = FreeCADGui.getMainWindow()
+    QtGui.QApplication.primaryScreen().grabWindow(window.winId()).save(os.path.join(OUT, "panel_window.png"))
+    panel_shot = panel.form.grab().toImage()
+    panel_shot.save(os.path.join(OUT, "panel.png"))
+    check(ink_fraction(panel_shot) > MIN_INK, "the panel screenshot shows photo, thumbnails and overlay")
 
     parts = panel.selected()["parts"]
     panel.accept()
@@ -98,9 +103,6 @@ def run():
     check(doc.UndoNames == [commands.IMPORT_TRANSACTION], "as one undo step")
     check(not [o.Name for o in doc.Objects if "Invalid" in o.State], "no invalid feature")
 
-    window = FreeCADGui.getMainWindow()
-    shot = QtGui.QApplication.primaryScreen().grabWindow(window.winId()).toImage()
-    shot.save(os.path.join(OUT, "panel_window.png"))
     view = FreeCADGui.getDocument(doc.Name).activeView()
     view_png = os.path.join(OUT, "panel_model.png")
     view.saveImage(view_png, 800, 600, "White")

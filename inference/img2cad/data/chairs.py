@@ -104,10 +104,10 @@ def _back(d, a, kind, xb, yb, zb, h, top, tilt, s, round_posts):
     seat_v = (h - zb) / math.cos(math.radians(tilt))
     shell = kind == "curved" and d.chance(0.5)
     posts = not shell and (kind in ("slats", "ladder", "upholstered", "curved") or d.chance(0.5))
-    if posts:
-        section = sk.circle(s / 2) if round_posts else sk.rect(s, s)
+    if posts:  # a little thinner than the legs they stand in, and starting inside them: no shared surfaces
+        section = sk.circle(s * 0.45) if round_posts else sk.rect(s * 0.9, s * 0.9)
         for side in (-1, 1):
-            a.add("back_frame", sk.beam((side * xb, yb, zb), (side * xb, yb + lean * (top - zb), top), section))
+            a.add("back_frame", sk.beam((side * xb, yb - lean * OV, zb - OV), (side * xb, yb + lean * (top - zb), top), section))
     span = 2 * xb
     if kind in ("solid", "holes"):
         _back_panel(d, a, kind, plane, span, s, seat_v, length, posts)
@@ -407,7 +407,7 @@ def _stool_back(d, a, radius, zb, h, s):
     top = h + d.mm(230, 340)
     section = sk.circle(s * 0.4)
     for side in (-1, 1):
-        a.add("back_frame", sk.post(side * bx, yr, zb, top, section))
+        a.add("back_frame", sk.post(side * bx, yr, zb + OV, top, section))
     bh = d.mm(70, 140)
     if d.chance(0.5):
         bow, rt = d.mm(20, 50), d.mm(14, 22)
@@ -529,7 +529,7 @@ def _bench_back(d, a, xl, yf, yb, zb, h, s):
     xp = xl - s / 2
     ps = s * 0.8
     for side in (-1, 1):
-        a.add("back_frame", sk.beam((side * xp, yb, zb), (side * xp, yb + lean * (top - zb), top), sk.rect(ps, ps)))
+        a.add("back_frame", sk.beam((side * xp, yb - lean * OV, zb - OV), (side * xp, yb + lean * (top - zb), top), sk.rect(ps, ps)))
     plane = sk.frontal(0, yb, zb, tilt)
     length = (top - zb) / math.cos(math.radians(tilt))
     seat_v = (h - zb) / math.cos(math.radians(tilt))

@@ -93,6 +93,7 @@ def handle(kind, x, y_face, z, length, vertical=False):
             return (sk.ext(sk.lateral(x, y_in, z), sk.polygon([(v, u) for u, v in outline]), sk.sym(t / 2)),)
         return (sk.ext(sk.horizontal(x, y_in, z - t / 2), sk.polygon(outline), sk.one(t)),)
     if kind == "bow":
+        reach = min(reach, length * 0.35)  # a shallow arc, never a loop
         loop = sk.band(length, t, reach)
         if vertical:
             return (sk.ext(sk.outward(x, y_in - reach, z, vertical=True), loop, sk.sym(t / 2)),)

@@ -104,7 +104,7 @@ def band(chord, thickness, depth, cx=0.0, cy=0.0):
     """A curved band in plan (a back that wraps around the sitter): an annulus sector whose
     inner arc spans `chord` and bows back by `depth`; (cx, cy) is the middle of the inner arc."""
     radius = (chord * chord / 4 + depth * depth) / (2 * depth)
-    half = math.asin(min(1.0, chord / 2 / radius))
+    half = math.atan2(chord / 2, radius - depth)  # beyond 90° when the bow is deeper than half the chord
     centre = (cx, cy - radius)
     sweep = math.degrees(2 * half)
 

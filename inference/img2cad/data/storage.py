@@ -98,7 +98,7 @@ def _shelves(a, c, levels, x0, x1, inset=10.0, label="shelf"):
 
 def _dividers(a, c, xs, z0, z1):
     for x in xs:
-        a.add("divider", sk.box(x - c.t / 2, x + c.t / 2, c.y_face + 5, c.depth / 2 - c.bt + OV, z0 - OV, z1 + OV))
+        a.add("divider", sk.box(x - c.t / 2, x + c.t / 2, c.y_face, c.depth / 2 - c.bt + OV, z0 - OV, z1 + OV))
 
 
 class Front(NamedTuple):
@@ -140,8 +140,9 @@ def _door(a, front, x0, x1, z0, z1, y_face, hinge, handle_z):
         if look == "shaker":  # the recessed centre panel is a shallow cut
             door.append(sk.ext(sk.frontal(0, face + 5, 0), sk.rect(w - 2 * m, h - 2 * m, xc, zc), sk.one(6), "cut"))
     xh = x1 - 40 if hinge == "left" else x0 + 40
-    if handle_kind == "cut":
-        door.append(sk.ext(sk.frontal(0, y_face + OV + 1, 0), sk.slot(min(160.0, h * 0.3), 22, xh, handle_z, vertical=True),
+    if handle_kind == "cut":  # the slot keeps 20 mm clear of the door's edges (never tangent to them)
+        length = min(160.0, h * 0.3, 2 * (min(handle_z - z0, z1 - handle_z) - 20))
+        door.append(sk.ext(sk.frontal(0, y_face + OV + 1, 0), sk.slot(length, 22, xh, handle_z, vertical=True),
                            sk.one(dt + OV + 2), "cut"))
     a.add("door", *door)
     if look == "glazed":

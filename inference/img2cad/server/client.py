@@ -1,6 +1,7 @@
 """The venv side of a prediction: connect to a running server (or start one with this
-interpreter), ask for one photo, and write its best candidate as <stem>.img2cad.json,
-<stem>.stl and <stem>.step, all three or none."""
+interpreter), ask for one photo, and write its best candidate as <stem>.img2cad.json plus
+the requested <stem>.stl, <stem>.step and <stem>.overlay.png (photo beside the model drawn
+over it), all or none."""
 
 import base64
 import json
@@ -11,7 +12,7 @@ import tempfile
 
 from freecad_img2cad import client, files, program
 
-OUTPUTS = (("json", program.SUFFIX), ("stl", ".stl"), ("step", ".step"))
+OUTPUTS = (("json", program.SUFFIX), ("stl", ".stl"), ("step", ".step"), ("overlay", ".overlay.png"))
 
 
 def open_server(address=None, token_file=None, options=()):
@@ -37,8 +38,8 @@ def stop_started(connection, process):
 
 
 def predict_to_files(connection, image, options, out, formats=("stl", "step"), progress=None):
-    """Predict `image` and write its best candidate's program and `formats` (stl, step) into
-    `out`; returns (reply, {kind: path})."""
+    """Predict `image` and write its best candidate's program and `formats` (stl, step,
+    overlay) into `out`; returns (reply, {kind: path})."""
     params = dict(options, image=os.path.abspath(image), name=image, formats=list(formats))
     reply = connection.call("predict", params, progress=progress)
     best = reply["candidates"][0]
@@ -47,6 +48,8 @@ def predict_to_files(connection, image, options, out, formats=("stl", "step"), p
         contents["stl"] = base64.b64decode(best["stl"])
     if "step" in formats:
         contents["step"] = best["step"].encode("utf-8")
+    if "overlay" in formats:
+        contents["overlay"] = base64.b64decode(best["overlay"])
     return reply, write_all(out, program.stem(image), contents)
 
 

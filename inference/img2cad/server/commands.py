@@ -4,8 +4,9 @@ serve: the server in the foreground; its first stdout line is
   {"address": "127.0.0.1:PORT", "token_file": "PATH"}; logs go to stderr.
 predict: photos -> DIR/<stem>.img2cad.json, .stl, .step and DIR/summary.json, through a
   running server (found in the runtime folder) or one started for the run.
-convert: photos -> DIR/<stem>.FCStd, .step, .img2cad.json through the server and FreeCADCmd,
-  with DIR/report.csv; images whose FCStd and program already exist are skipped (resumable).
+convert: photos -> DIR/<stem>.FCStd, .step, .img2cad.json and .overlay.png (the photo beside
+  the result) through the server and FreeCADCmd, with DIR/report.csv; images whose FCStd and
+  program already exist are skipped (resumable).
 """
 
 import csv
@@ -63,7 +64,11 @@ def serve(args):
         _remove(token_file)
         if server_file and wire.discovered_server() == (server.address, token_file):
             _remove(server_file)
-    return 0
+    # Leave without the interpreter's shutdown: native threads of torch or OCCT that are still
+    # alive can abort it ("terminate called without an active exception") after a clean stop.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 def _load_stage(module, function, path):
@@ -185,7 +190,8 @@ def convert(args):
     todo = [i for i in images if i not in done]
     for image in done:
         print("%s: already converted, skipped" % image, file=sys.stderr)
-    records = _predict_all(args, todo, args.out, formats=()) if todo else []  # FreeCAD writes the STEP
+    # FreeCAD writes the STEP; the picture of the photo beside the result is for the user
+    records = _predict_all(args, todo, args.out, formats=("overlay",)) if todo else []
     if records is None:
         return 1
     rows = [_row(image, "skipped (done earlier)", args.out) for image in done]
@@ -202,7 +208,8 @@ def convert(args):
         json_path = record["files"]["json"]
         error = freecad_runner.check_result(json_path, results.get(os.path.abspath(json_path)), problem)
         if error:
-            _remove(json_path)  # nothing partial: the image counts as not converted
+            for path in record["files"].values():  # nothing partial: the image counts as not converted
+                _remove(path)
             rows.append(_row(record["image"], "failed", args.out, record["seconds"], error=error))
         else:
             rows.append(_row(record["image"], "ok", args.out, round(record["seconds"] + per_image, 3), record))

@@ -77,6 +77,8 @@ def _serve():
     requests = Connection(os.dup(0), writable=False)
     replies = Connection(os.dup(1), readable=False)
     os.dup2(2, 1)
+    from .. import kernel, meshes, render  # noqa: F401  (imported now, so the first build is warm)
+    from . import overlay  # noqa: F401
     while True:
         try:
             request = requests.recv()

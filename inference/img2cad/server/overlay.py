@@ -1,4 +1,4 @@
-"""The predicted model drawn over the input photo, so the user can judge the fit.
+"""The input photo beside the predicted model drawn over it, so the user can judge the fit.
 
 The model is rendered from the frontal three-quarter camera the models were trained on
 (img2cad.render); that picture is scaled and shifted so the model's silhouette box matches
@@ -35,8 +35,8 @@ def fit(drawn_box, photo_box):
 
 
 def blend(photo, mask, drawn):
-    """(H, W, 3) uint8: `drawn` (same size, model on white) fitted onto `mask` and blended
-    over `photo`. With an empty mask or an empty drawing the model keeps its own placement."""
+    """(H, 2W, 3) uint8: `photo`, and beside it `drawn` (same size, model on white) fitted onto
+    `mask` and blended over the photo. With an empty mask or drawing the model keeps its place."""
     height, width = photo.shape[:2]
     model = silhouette(drawn)
     model_box, photo_box = box(model), box(mask)
@@ -49,4 +49,4 @@ def blend(photo, mask, drawn):
     out = out.round().astype(np.uint8)
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(out, contours, -1, OUTLINE_RGB, max(1, round(min(height, width) / 300)))
-    return out
+    return np.hstack([photo, out])

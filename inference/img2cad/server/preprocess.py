@@ -27,7 +27,7 @@ class Prepared:
 
 def prepare(rgb, alpha=None, side=MODEL_SIDE):
     mask = alpha if alpha is not None and alpha.any() else object_mask(rgb)
-    found = bool(mask.any()) and mask.mean() < 0.97
+    found = bool(mask.any() and mask.mean() < 0.97)
     if not found:
         mask = np.ones(rgb.shape[:2], bool)
     box = square_box(mask)
@@ -84,8 +84,8 @@ def square_box(mask):
     """A square around the mask's bounding box with MARGIN on every side."""
     ys, xs = np.nonzero(mask)
     x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-    side = max(1, round(max(x1 - x0, y1 - y0) * (1 + 2 * MARGIN)))
-    left, top = round((x0 + x1 - side) / 2), round((y0 + y1 - side) / 2)
+    side = max(1, int(round(max(x1 - x0, y1 - y0) * (1 + 2 * MARGIN))))
+    left, top = int(round((x0 + x1 - side) / 2)), int(round((y0 + y1 - side) / 2))
     return (left, top, left + side, top + side)
 
 

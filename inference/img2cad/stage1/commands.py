@@ -28,6 +28,17 @@ def add_train_arguments(p):
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
 
 
+def command_line(args):
+    """The full `img2cad train structure` command of these arguments, defaults spelled out."""
+    words = ["img2cad", "train", "structure"]
+    for path in args.data:
+        words += ["--data", path]
+    for name in ("out", "steps", "seed", "batch", "lr", "size", "width", "layers", "ffn", "eval_every", "category",
+                 "threads"):
+        words += ["--" + name.replace("_", "-"), str(getattr(args, name))]
+    return " ".join(shlex.quote(w) for w in words + (["--resume"] if args.resume else []))
+
+
 def main(args):
     from ..data import dataset
     from . import predictor, train
@@ -48,7 +59,7 @@ def main(args):
         train.train(args.data, args.out, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
                     resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
                     threads=args.threads, model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn},
-                    command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+                    command=command_line(args))
     except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 1

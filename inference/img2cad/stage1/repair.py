@@ -47,7 +47,8 @@ class LabelMapper:
         for candidate in (name, name.rstrip("s"), re.sub(r"ies\Z", "y", name), re.sub(r"es\Z", "", name)):
             if candidate in vocab:
                 return candidate, None
-            endings = [label for label in vocab if candidate.endswith("_" + label)]  # table_top -> top
+            endings = [label for label in vocab  # a qualified label: table_top -> top, front_leg -> leg
+                       if candidate.endswith("_" + label) and candidate.count("_") <= label.count("_") + 1]
             if endings:
                 return max(endings, key=len), None
         scores = self.similarities([name], category)[0]

@@ -1,0 +1,113 @@
+"""The Assembler interface and its weight files: validated programs in the object frame with
+uncertainty and a weights id, failed samples dropped, and clear errors for missing,
+foreign or mismatched weights."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+
+from freecad_img2cad import program, structure
+from img2cad import kernel
+from img2cad.stage2 import encoding, weights
+from img2cad.stage2.assembler import load_assembler
+from img2cad.stage2.model import ModelConfig, TrAssembler
+
+torch.set_num_threads(1)
+VOCAB = program.VOCABULARY["table"]
+IMAGE = np.full((100, 80, 3), 200, dtype=np.uint8)
+
+
+def _round_table():
+    """One disc top, z 700..730, off-centre: the assembler must move it to the object frame."""
+    loop = program.Loop(None, (program.Circle((0.0, 0.0), 400.0),))
+    ext = program.Extrusion(program.Plane((50.0, -20.0, 700.0)), program.Profile(loop), program.Extent("one_sided", 30.0))
+    return program.Program("table", (program.Part("top", 0, (ext,)),), program.Symmetry("reflection", (0, 0, 0), (1, 0, 0)))
+
+
+def _save(tmp_path, variant, prog, zero_head):
+    torch.manual_seed(0)
+    cfg = ModelConfig("table", variant, width=16, heads=2, row_depth=1, global_depth=1, ffn=16, components=2,
+                      vocabulary=VOCAB)
+    model = TrAssembler(cfg)
+    if zero_head:  # the regression head then predicts exactly the standardisation mean
+        torch.nn.init.zeros_(model.head[-1].weight)
+        torch.nn.init.zeros_(model.head[-1].bias)
+    t = encoding.template(structure.structure_of(prog))
+    st = encoding.Standardiser.fit([(t, encoding.encode(prog))])
+    stem = str(tmp_path / ("assembler-" + variant))
+    weights.save(stem, model, st, 0.5, {"training": {"command": "test"}})
+    return stem
+
+
+def test_sample_returns_validated_programs_in_the_object_frame(tmp_path):
+    prog = _round_table()
+    stem = _save(tmp_path, "regression", prog, zero_head=True)
+    a = load_assembler(stem, "table")
+    out = a.sample(IMAGE, structure.structure_of(prog), n=3, steps=4, guidance=False, seed=1)
+    assert len(out) == 3
+    p = out[0]
+    program.validate(p)
+    lo, hi = program.bounding_box(p)
+    assert lo[2] == pytest.approx(0.0, abs=1e-6) and hi[2] == pytest.approx(30.0, abs=1e-4)
+    assert (lo[0] + hi[0]) / 2 == pytest.approx(0.0, abs=1e-3) and (lo[1] + hi[1]) / 2 == pytest.approx(0.0, abs=1e-3)
+    assert p.parts[0].extrusions[0].profile.outer.curves[0].radius == pytest.approx(400.0, abs=1e-3)
+    assert p.metadata["models"]["assembler"].startswith("assembler-regression@")
+    assert p.metadata["uncertainty"]["parts[0].extrusions[0].profile.outer.curves[0].radius"] == 0.0
+    assert p.symmetry.type == "reflection"
+    program.loads(program.dumps(p))  # the metadata survives the file format
+    assert kernel.build(p).n_solids == 1
+    guided = a.sample(IMAGE, structure.structure_of(prog), n=1, steps=4, guidance=True, seed=1)
+    assert len(guided) == 1 and a.last_report["guided_steps"] == 1
+
+
+def test_samples_that_do_not_validate_are_dropped_and_reported(tmp_path, caplog):
+    """A rectangle whose four line ends all come out as the mean end point has zero-length sides."""
+    square = program.Loop((0.0, 0.0), tuple(program.Line(e) for e in ((500.0, 0.0), (500.0, 300.0), (0.0, 300.0), (0.0, 0.0))))
+    ext = program.Extrusion(program.Plane((0.0, 0.0, 700.0)), program.Profile(square), program.Extent("one_sided", 30.0))
+    prog = program.Program("table", (program.Part("top", 0, (ext,)),))
+    stem = _save(tmp_path, "regression", prog, zero_head=True)
+    a = load_assembler(stem, "table")
+    assert a.sample(IMAGE, structure.structure_of(prog), n=2, steps=2, guidance=False) == []
+    assert len(a.last_report["dropped"]) == 2 and "zero-length line" in a.last_report["dropped"][0]
+    assert "2 of 2 samples dropped" in caplog.text
+
+
+def test_flow_weights_round_trip_and_sample_deterministically(tmp_path):
+    prog = _round_table()
+    stem = _save(tmp_path, "full", prog, zero_head=False)
+    a, b = load_assembler(stem), load_assembler(stem + ".safetensors", "table")
+    s = structure.structure_of(prog)
+    pa = a.sample(IMAGE, s, n=2, steps=3, guidance=False, seed=4)
+    pb = b.sample(IMAGE, s, n=2, steps=3, guidance=False, seed=4)
+    assert [program.dumps(p) for p in pa] == [program.dumps(p) for p in pb]
+
+
+def test_missing_foreign_and_mismatched_weights_are_clear_errors(tmp_path):
+    with pytest.raises(weights.WeightsError, match="assembler weights not found"):
+        load_assembler(str(tmp_path / "nothing"), "table")
+    stem = _save(tmp_path, "full", _round_table(), zero_head=False)
+    with pytest.raises(weights.WeightsError, match="for category table, not chair"):
+        load_assembler(stem, "chair")
+    meta = json.loads(open(stem + ".json").read())
+    meta["model"]["width"] = 32
+    open(stem + ".json", "w").write(json.dumps(meta))
+    with pytest.raises(weights.WeightsError, match="config hash"):
+        load_assembler(stem, "table")
+    meta["config_hash"] = weights.config_hash(ModelConfig.from_dict(meta["model"]),
+                                              encoding.Standardiser.from_dict(meta["standardiser"]), meta["shift"])
+    open(stem + ".json", "w").write(json.dumps(meta))
+    with pytest.raises(weights.WeightsError, match="tensors belong to config"):
+        load_assembler(stem, "table")
+    with pytest.raises(ValueError, match="needs a weights path or a category"):
+        load_assembler()
+
+
+def test_the_shipped_default_weights_load_when_present():
+    stem = weights.default_stem("chair")
+    if not os.path.exists(stem + ".json"):
+        pytest.skip("no shipped chair weights in this checkout")
+    a = load_assembler(category="chair")
+    assert a.category == "chair" and a.meta["training"]["data_seed"] is not None
