@@ -94,7 +94,7 @@ def test_plain_background_object_is_found_and_cropped_square():
     x0, y0, x1, y1 = prepared.box
     assert x1 - x0 == y1 - y0  # square
     assert x0 <= 120 and y0 <= 60 and x1 >= 200 and y1 >= 200  # the whole cabinet is inside
-    assert (y1 - y0) < 140 * 1.3  # and it is a tight crop
+    assert (y1 - y0) == pytest.approx(140 / 0.74, abs=3)  # it spans 74 % of the crop, as in training renders
     mx0, my0, mx1, my1 = box_of(prepared.mask)
     assert abs((mx1 - mx0) / (my1 - my0) - 80 / 140) < 0.08  # the aspect ratio is kept
 

@@ -94,3 +94,19 @@ def test_missing_and_mismatched_weights_name_the_file(trained, tmp_path):
 def test_train_refuses_a_folder_without_datasets(tmp_path, capsys):
     assert run(["train", "structure", "--data", str(tmp_path), "--out", str(tmp_path / "o"), "--steps", "1"]) == 1
     assert "no manifest.json" in capsys.readouterr().err
+
+
+def test_evaluate_reports_every_category_and_view_kind(trained, tmp_path):
+    from img2cad.stage1 import commands
+
+    root, out = trained
+    report_file = tmp_path / "report.json"
+    args = commands.parser().parse_args(["structure", "--data", str(root / "data"), "--weights",
+                                         str(out / "structure-builtin.safetensors"), "--split", "train",
+                                         "--threads", "1", "--timing", "2", "--out", str(report_file)])
+    assert args.run(args) == 0
+    report = json.loads(report_file.read_text())
+    assert set(report["groups"]) == {"chair/frontal", "chair/arbitrary", "table/frontal", "table/arbitrary",
+                                     "all/frontal", "all/arbitrary"}
+    assert report["groups"]["all/frontal"]["n"] == report["groups"]["all/arbitrary"]["n"]
+    assert 0.0 <= report["groups"]["all/frontal"]["exact"] <= 1.0 and report["single_image_median_seconds"] > 0

@@ -107,6 +107,9 @@ def parser():
     ts = train_sub.add_parser("structure", help="train the built-in structure predictor (stage 1) on generated data")
     stage1_commands.add_train_arguments(ts)
     ts.set_defaults(run=stage1_commands.main)
+    tv = train_sub.add_parser("vlm", help="fine-tune a LoRA adapter for a local Qwen2-VL / Mllama model on generated data")
+    stage1_commands.add_finetune_arguments(tv)
+    tv.set_defaults(run=stage1_commands.finetune)
     # [stage 2: train assembler]
     from .stage2 import commands as stage2_commands  # argparse only; torch loads when a command runs
 

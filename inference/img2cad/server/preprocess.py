@@ -13,7 +13,9 @@ BORDER = 0.04  # fraction of the side taken as certain background
 PLAIN_SPREAD = 18.0  # RGB distance: a border this uniform is a plain backdrop
 GRABCUT_ITERATIONS = 4
 KEEP_COMPONENT = 0.1  # keep mask pieces at least this fraction of the largest one
-MARGIN = 0.08  # fraction of the object's larger side added around it
+# Fraction of the object's larger side added on each side: the object then spans 74 % of the
+# crop, the median in the generator's renders the models were trained on (5-95 %: 58-93 %).
+MARGIN = 0.175
 MODEL_SIDE = 512
 
 
@@ -53,20 +55,24 @@ def object_mask(rgb):
 
 
 def _seeds(small):
-    """GrabCut's starting labels: the border band is background; on a plain backdrop the
-    pixels of the backdrop's colour are probably background too, everything else probably object."""
+    """GrabCut's starting labels: the border band is background; on a plain or graded backdrop
+    (a colour varying linearly across the photo, fitted to the border) the pixels of the
+    backdrop's colour are probably background too, everything else probably object."""
     h, w = small.shape[:2]
     band = max(1, round(BORDER * max(h, w)))
     seeds = np.full((h, w), cv2.GC_PR_FGD, np.uint8)
     border = np.ones((h, w), bool)
     border[band:h - band, band:w - band] = False
     seeds[border] = cv2.GC_BGD
-    pixels = small.reshape(-1, 3).astype(np.float32)
-    edge = small[border].astype(np.float32)
-    backdrop = np.median(edge, axis=0)
-    spread = np.median(np.linalg.norm(edge - backdrop, axis=1))
+    ys, xs = np.mgrid[0:h, 0:w]
+    basis = np.stack([np.ones(h * w), xs.ravel() / w, ys.ravel() / h], axis=1)
+    pixels = small.reshape(-1, 3).astype(np.float64)
+    edge = border.ravel()
+    plane, *_ = np.linalg.lstsq(basis[edge], pixels[edge], rcond=None)
+    distance = np.linalg.norm(pixels - basis @ plane, axis=1)
+    spread = np.median(distance[edge])
     if spread < PLAIN_SPREAD:
-        like = (np.linalg.norm(pixels - backdrop, axis=1) < 3 * max(spread, 4.0)).reshape(h, w)
+        like = (distance < 3 * max(spread, 4.0)).reshape(h, w)
         seeds[like & ~border] = cv2.GC_PR_BGD
     return seeds
 

@@ -1,6 +1,6 @@
 """Command-line entries of stage 1: `img2cad train structure` (main) and the structure
-benchmark (`python -m img2cad.stage1.commands evaluate ...`, until the CLI has an
-`evaluate structure` subcommand)."""
+benchmark (`python -m img2cad.stage1.commands structure ...`, or `img2cad evaluate
+structure` once the CLI's evaluate group registers add_evaluate_parser)."""
 
 import argparse
 import json
@@ -66,6 +66,38 @@ def main(args):
     return 0
 
 
+def add_finetune_arguments(p):
+    p.add_argument("--model", required=True, metavar="DIR", help="local Qwen2-VL or Mllama folder (no download)")
+    p.add_argument("--data", required=True, action="append", metavar="DIR",
+                   help="a generated dataset, or a folder of them (repeatable); the train split is used")
+    p.add_argument("--out", required=True, metavar="DIR", help="where the LoRA adapter is written")
+    p.add_argument("--steps", type=int, default=1000)
+    p.add_argument("--lr", type=float, default=2e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--views", type=int, default=None, help="views per object (default: all)")
+
+
+def finetune(args):
+    """`img2cad train vlm`: a LoRA adapter for a local VLM, loss on the answer only."""
+    from ..data import dataset
+    from . import train, vlm
+
+    if args.steps < 1:
+        print("error: --steps must be at least 1", file=sys.stderr)
+        return 2
+    try:
+        records = [r for root in train.dataset_roots(args.data) for r in dataset.records(root, "train")]
+        if not clitools.make_output_dir(args.out):
+            return 1
+        vlm.finetune(args.model, records, args.out, steps=args.steps, lr=args.lr, seed=args.seed, views=args.views,
+                     log=lambda line: print(line, file=sys.stderr, flush=True))
+    except (dataset.DatasetError, vlm.VLMError, OSError) as e:
+        print("error: %s" % e, file=sys.stderr)
+        return 1
+    print("adapter written to %s" % args.out)
+    return 0
+
+
 def evaluate(args):
     """Structure metrics of a predictor on a split of generated datasets, as JSON."""
     import time
@@ -113,10 +145,9 @@ def evaluate(args):
     return 0
 
 
-def parser():
-    p = argparse.ArgumentParser(prog="python -m img2cad.stage1.commands")
-    sub = p.add_subparsers(dest="action", required=True)
-    e = sub.add_parser("evaluate", help="structure metrics per category and view kind")
+def add_evaluate_parser(sub):
+    """`evaluate structure` (for the CLI's `evaluate` group, or this module's own parser)."""
+    e = sub.add_parser("structure", help="structure metrics of stage 1 per category and view kind")
     e.add_argument("--data", required=True, action="append", metavar="DIR")
     e.add_argument("--weights", default=None, help="default: the shipped weights")
     e.add_argument("--split", default="test", choices=("train", "val", "test"))
@@ -127,6 +158,11 @@ def parser():
     e.add_argument("--timing", type=int, default=0, metavar="N", help="also time N single-image predictions")
     e.add_argument("--out", default=None, metavar="FILE", help="also write the JSON report here")
     e.set_defaults(run=evaluate)
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="python -m img2cad.stage1.commands")
+    add_evaluate_parser(p.add_subparsers(dest="model", required=True))
     return p
 
 

@@ -101,8 +101,7 @@ class OllamaPredictor(StructurePredictor):
             def retry(reason, k=k):
                 if not self.retry:
                     return None
-                return self.ask(question + "\nYour previous answer was not valid (%s). Answer again, following "
-                                "the format exactly." % reason, image_b64, 0.0, seed=1000 + k)
+                return self.ask(prompt.retry_question(question, reason), image_b64, 0.0, seed=1000 + k)
 
             fallback = None
             if self.fallback is not None:

@@ -20,3 +20,9 @@ def question(category=None):
     else:
         labels, what = program.VOCABULARY[category], "furniture of category %s" % category
     return TEMPLATE.format(what=what, labels=", ".join(labels))
+
+
+def retry_question(question, reason):
+    """The question again, saying why the previous answer was refused (a constrained re-ask)."""
+    return question + ("\nYour previous answer was not valid (%s). Answer again, following the format exactly."
+                       % reason)

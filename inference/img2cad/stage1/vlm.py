@@ -163,9 +163,12 @@ class VLMPredictor(StructurePredictor):
         if self.fallback is not None:
             def fallback(img, cat):
                 return self.fallback.predict(img, cat or "auto")[0].structure
+        def retry(reason):
+            return self.generate(prompt.retry_question(question, reason), image, 1)[0][0]
+
         out, seen = [], set()
         for text, score in self.generate(question, image, n):
-            found, notes, used = repair.resolve(text, wanted, image, None, fallback, self.mapper)
+            found, notes, used = repair.resolve(text, wanted, image, retry, fallback, self.mapper)
             if found not in seen:
                 seen.add(found)
                 out.append(StructurePrediction(found, score, "builtin" if used else self.source, notes))
@@ -202,6 +205,6 @@ def finetune(folder, records, out, steps=100, lr=2e-4, seed=0, views=None, log=p
         torch.nn.utils.clip_grad_norm_(params, 0.3)
         optimizer.step()
         if (step + 1) % 10 == 0 or step + 1 == steps:
-            log("step %d/%d  loss %.4f" % (step + 1, steps, float(loss)))
+            log("step %d/%d  loss %.4f" % (step + 1, steps, loss.item()))
     model.save_pretrained(out)
-    return float(loss)
+    return loss.item()

@@ -5,7 +5,8 @@
 
 Each returned program is in the object frame (z-up, mm, floor at z = 0, footprint centred),
 validated and built by the kernel; samples that fail either are dropped and counted in the
-log, never returned. `metadata["uncertainty"]` maps attribute paths to their standard
+log, never returned; profiles whose sampled loops cross themselves or run clockwise are
+repaired first (see repair.py; counted in `last_report`). `metadata["uncertainty"]` maps attribute paths to their standard
 deviation over the n samples; `metadata["models"]["assembler"]` names the weights.
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 from freecad_img2cad import program
 
 from .. import kernel
-from . import encoding, examples, flow, weights
+from . import encoding, examples, flow, repair, weights
 from . import guidance as symmetry
 
 log = logging.getLogger(__name__)
@@ -46,15 +47,18 @@ class Assembler:
             guide = symmetry.Guide(structure, template, self.standardiser, seed=seed)
         x = flow.sample(self.model, batch, steps=steps, shift=self.shift, seed=seed, guide=guide)
         values = [self.standardiser.inverse(template, x[k].numpy()) for k in range(n)]
-        programs, dropped = [], []
+        programs, dropped, repaired = [], [], 0
         for k, v in enumerate(values):
             try:
-                programs.append((k, self._program(structure, v)))
+                prog, fixed = self._program(structure, v)
+                programs.append((k, prog))
+                repaired += fixed
             except (program.ProgramError, ValueError) as e:  # KernelError is a ProgramError
                 dropped.append("sample %d: %s" % (k, e))
         if dropped:
             log.warning("%d of %d samples dropped (invalid or unbuildable): %s", len(dropped), n, "; ".join(dropped))
-        self.last_report = {"samples": n, "dropped": dropped, "guided_steps": guide.calls if guide else 0}
+        self.last_report = {"samples": n, "dropped": dropped, "repaired_profiles": repaired,
+                            "guided_steps": guide.calls if guide else 0}
         if not programs:
             return []
         spread = _uncertainty(structure, [values[k] for k, _ in programs])
@@ -66,10 +70,11 @@ class Assembler:
 
     def _program(self, structure, values):
         prog = encoding.decode(structure, values, self.category, symmetry.symmetry_of(structure, values))
+        prog, fixed = repair.repair(prog)
         built = kernel.build(prog)
         box = built.solid.BoundingBox()
         centre = ((box.xmin + box.xmax) / 2.0, (box.ymin + box.ymax) / 2.0, box.zmin)
-        return program.transformed(prog, translation=tuple(-c for c in centre))
+        return program.transformed(prog, translation=tuple(-c for c in centre)), fixed
 
 
 def _uncertainty(structure, values):

@@ -210,27 +210,31 @@ class SymmetryLoss:
         with torch.no_grad():
             points, centre, size = self.queries(values)
             candidates = REFLECTION_NORMALS if self.kind == "reflection" else ROTATION_AXES
-            d = object_sdf(self.plan, values, points)
-            scores = []
-            for c in candidates:
-                v = torch.tensor(c, dtype=values.dtype).expand_as(centre)
-                scores.append(self._asymmetry(values, points, d, centre, v, size))
-            best = torch.stack(scores, 0).argmin(0)
+            copies = [images_of(points, self.kind, self.order, centre,
+                                torch.tensor(c, dtype=values.dtype).expand_as(centre)) for c in candidates]
+            d = self._sdf_all(values, [points] + [q for group in copies for q in group])
+            per = len(copies[0])
+            scores = torch.stack([(torch.stack(d[1 + k * per:1 + (k + 1) * per], 0) - d[0]).abs().mean(-1).mean(0)
+                                  for k in range(len(candidates))], 0)
+            best = scores.argmin(0)
             directions = torch.tensor(candidates, dtype=values.dtype)[best]
         return centre, directions
 
-    def _asymmetry(self, values, points, d, origin, vector, size):
-        terms = [(object_sdf(self.plan, values, q) - d).abs().mean(-1) for q in images_of(points, self.kind, self.order,
-                                                                                           origin, vector)]
-        return torch.stack(terms, 0).mean(0) / size
+    def _sdf_all(self, values, point_sets):
+        """The signed distance at several point sets [n, Q, 3] in one pass (one set of tensor ops)."""
+        d = object_sdf(self.plan, values, torch.cat(point_sets, dim=1))
+        return list(torch.split(d, [q.shape[1] for q in point_sets], dim=1))
+
+    def _asymmetry(self, values, points, origin, vector, size):
+        d = self._sdf_all(values, [points] + images_of(points, self.kind, self.order, origin, vector))
+        return torch.stack([(other - d[0]).abs().mean(-1) for other in d[1:]], 0).mean(0) / size
 
     def __call__(self, values, origin=None, vector=None):
         """Per-sample loss [n] of rows `values` (mm, differentiable)."""
         if origin is None:
             origin, vector = self.frame(values)
         points, _centre, size = self.queries(values)
-        d = object_sdf(self.plan, values, points)
-        return self._asymmetry(values, points, d, origin, vector, size)
+        return self._asymmetry(values, points, origin, vector, size)
 
 
 class Guide:

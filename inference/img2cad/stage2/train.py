@@ -106,7 +106,8 @@ def train(cfg, log=print):
         log("resumed at step %d (best val %.4f)" % (step, best))
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        net = torch.nn.parallel.DistributedDataParallel(  # the regression head leaves log_std unused
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
     autocast = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
     val_batches = [examples.batch_of(val_set[k::VAL_BATCHES], standardiser).to(device)
                    for k in range(min(VAL_BATCHES, len(val_set)))]
@@ -123,17 +124,18 @@ def train(cfg, log=print):
             value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT)
         opt.zero_grad(set_to_none=True)
         value.backward()
+        loss_value = value.item()
         torch.nn.utils.clip_grad_norm_(params, cfg.clip)
         opt.step()
         step += 1
         if rank == 0:
-            _progress(step, cfg.steps, value.item(), time.time() - started, step - first)
+            _progress(step, cfg.steps, loss_value, time.time() - started, step - first)
         if step % cfg.val_every == 0 or step == cfg.steps:
             val = validation_loss(model, val_batches)
             model.train()
             improved = val < best
             best = min(best, val)
-            history.append({"step": step, "train_loss": round(float(value), 5), "val_loss": round(val, 5),
+            history.append({"step": step, "train_loss": round(loss_value, 5), "val_loss": round(val, 5),
                             "seconds": round(time.time() - started, 1)})
             if rank == 0:
                 extra["training"].update(best_step=step if improved else extra["training"].get("best_step"),
@@ -144,7 +146,7 @@ def train(cfg, log=print):
                 _save_last(last_path, model, opt, step, best, history, rng, cfg)
                 _append_log(cfg.out, history[-1])
                 sys.stderr.write("\n")
-                log("step %d: train %.4f val %.4f%s" % (step, float(value), val, " (best)" if improved else ""))
+                log("step %d: train %.4f val %.4f%s" % (step, loss_value, val, " (best)" if improved else ""))
     return best
 
 

@@ -1,0 +1,64 @@
+"""`img2cad train assembler` and `img2cad evaluate assembler` end to end on a tiny generated
+dataset: weights, checkpoints, log, resume, the benchmark report, and one-line errors."""
+
+import json
+import os
+
+import pytest
+import torch
+
+from img2cad import cli
+
+torch.set_num_threads(1)
+
+
+def _run(argv):
+    args = cli.parser().parse_args(argv)
+    return args.run(args)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("stage2-data") / "table")
+    assert _run(["data", "generate", "--category", "table", "-n", "6", "--out", root, "--seed", "0",
+                 "--views", "1", "--size", "64"]) == 0
+    return root
+
+
+def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, capsys):
+    out = str(tmp_path / "run")
+    base = ["train", "assembler", "--data", data, "--category", "table", "--out", out, "--variant", "nosem",
+            "--batch", "2", "--val-every", "2", "--threads", "1"]
+    assert _run(base + ["--steps", "2"]) == 0
+    for name in ("assembler.safetensors", "assembler.json", "last.pt", "train.log"):
+        assert os.path.exists(os.path.join(out, name)), name
+    meta = json.load(open(os.path.join(out, "assembler.json")))
+    assert meta["training"]["data_seed"] == 0 and meta["training"]["train_samples"] == 4
+    assert meta["shift"] == 0.5 and meta["model"]["variant"] == "nosem"
+    assert _run(base + ["--steps", "4", "--resume"]) == 0
+    assert "resumed at step 2" in capsys.readouterr().out
+    steps = [json.loads(line)["step"] for line in open(os.path.join(out, "train.log"))]
+    assert steps == [2, 4]
+    assert _run(base[:-2] + ["--threads", "1", "--steps", "6", "--resume", "--lr", "0.1"]) == 1
+    assert "trained with other settings" in capsys.readouterr().err
+
+    report = str(tmp_path / "report.json")
+    assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
+                 os.path.join(out, "assembler"), "--split", "val", "--steps", "2", "--guidance", "off",
+                 "--out", report]) == 0
+    printed = capsys.readouterr().out
+    assert "table val (nosem, guidance off, 1 objects" in printed
+    r = json.load(open(report))
+    assert r["objects"] == 1 and 0.0 <= r["occ"] <= 1.0 and r["gt_sym_chamfer"] is not None
+
+
+def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
+    assert _run(["train", "assembler", "--data", str(tmp_path / "none"), "--category", "table",
+                 "--out", str(tmp_path / "o")]) == 1
+    assert "no such dataset folder" in capsys.readouterr().err
+    assert _run(["train", "assembler", "--data", data, "--category", "chair", "--out", str(tmp_path / "o"),
+                 "--variant", "nosem", "--steps", "1"]) == 1
+    assert "no train samples of category chair" in capsys.readouterr().err
+    assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
+                 str(tmp_path / "missing")]) == 1
+    assert "assembler weights not found" in capsys.readouterr().err
