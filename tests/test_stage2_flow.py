@@ -75,7 +75,8 @@ def test_the_transition_loss_is_the_plain_mixture_nll_when_t_low_is_zero(batch, 
     model = tiny().eval()
     monkeypatch.setattr(flow, "TRANS_RATIO", 1.0)
     gen = torch.Generator().manual_seed(3)
-    value = float(flow.loss(model, batch, generator=gen))
+    with torch.no_grad():
+        value = float(flow.loss(model, batch, generator=gen))
     gen = torch.Generator().manual_seed(3)
     B = batch.values.shape[0]
     t = flow.shifted(torch.rand(B, generator=gen), flow.SHIFT).clamp(min=flow.MIN_T)

@@ -26,7 +26,7 @@ from .protocol import RpcError
 
 VERSION = 1
 DEFAULT_QUEUE = 8
-DEFAULT_TIME_LIMIT = 120.0  # s per request, from its arrival
+DEFAULT_TIME_LIMIT = 300.0  # s per request, from its arrival (stage 2 takes tens of seconds on 2 busy cores)
 DEFAULT_CONNECTIONS = 64  # open at once; more are answered "busy" and closed
 SEND_TIMEOUT_S = 30.0  # a client that stops reading for this long is dropped, not waited for
 WAIT_POLL_S = 0.05
