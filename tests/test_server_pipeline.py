@@ -41,7 +41,7 @@ def server_address():
 def test_predict_returns_built_candidates_at_the_known_size(server_address):
     stages = []
     with client.Client(server_address, "tok", timeout=300) as c:
-        reply = c.call("predict", {"image": PHOTO, "category": "chair", "candidates": 2,
+        reply = c.call("predict", {"image": PHOTO, "category": "chair", "candidates": 2, "steps": 8,
                                    "known_dimension": "seat height 450 mm",
                                    "formats": ["stl", "step", "thumbnail", "overlay"]},
                        progress=lambda p: stages.append(p["stage"]), timeout=300)
@@ -65,7 +65,7 @@ def test_predict_returns_built_candidates_at_the_known_size(server_address):
 def test_predict_command_writes_program_mesh_and_step(tmp_path, server_address):
     token = tmp_path / "token"
     token.write_text("tok")
-    done = subprocess.run([sys.executable, "-m", "img2cad.cli", "predict", PHOTO, "--category", "chair",
+    done = subprocess.run([sys.executable, "-m", "img2cad.cli", "predict", PHOTO, "--category", "chair", "--steps", "8",
                            "--out", str(tmp_path / "out"), "--server", server_address, "--token-file", str(token)],
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr

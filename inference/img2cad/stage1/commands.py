@@ -1,5 +1,5 @@
-"""Command-line entries of stage 1: `img2cad train structure` (main) and the structure
-benchmark (`python -m img2cad.stage1.commands structure ...`, or `img2cad evaluate
+"""Command-line entries of stage 1: `img2cad train structure` (main), `img2cad train vlm`
+(finetune) and the structure benchmark (`python -m img2cad.stage1.commands structure ...`, or `img2cad evaluate
 structure` once the CLI's evaluate group registers add_evaluate_parser)."""
 
 import argparse

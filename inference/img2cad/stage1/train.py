@@ -247,5 +247,6 @@ def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg, 
 
 def _data_settings(root):
     settings = dataset.read_json(os.path.join(root, dataset.CONFIG_FILE))
-    return {"path": root, **{k: settings.get(k) for k in dataset.SETTINGS}}
+    objects = dataset.read_json(os.path.join(root, dataset.MANIFEST_FILE))["n"]
+    return {"path": root, "objects": objects, **{k: settings.get(k) for k in dataset.SETTINGS}}
 
