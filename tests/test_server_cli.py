@@ -125,3 +125,16 @@ def test_convert_writes_a_report_skips_finished_images_and_fails_on_any_error(tm
     finally:
         process.terminate()
         process.wait(timeout=30)
+
+
+def test_model_folders_given_to_serve_reach_both_stages(tmp_path):
+    from img2cad.server import pipeline, protocol
+
+    models = pipeline.Models(pipeline.predictor_loader(str(tmp_path / "s1.safetensors")),
+                             pipeline.assembler_loader(str(tmp_path / "s2")))
+    for load, name in ((models.predictor, "s1.safetensors"), (lambda: models.assembler("chair"), "s2")):
+        with pytest.raises(protocol.RpcError) as e:
+            load()
+        assert e.value.code == protocol.BAD_INPUT and str(tmp_path / name) in e.value.message
+    described = models.describe()
+    assert "s1.safetensors" in described["structure"]["error"] and "s2" in described["assembler:chair"]["error"]

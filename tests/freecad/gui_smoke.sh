@@ -21,9 +21,10 @@ export IMG2CAD_REPO="$root" QTWEBENGINE_DISABLE_SANDBOX=1
 # The panel test starts its own inference server; its token and discovery files stay in here.
 export IMG2CAD_RUNTIME_DIR="$scratch/run"
 
-# run_gui NAME SCRIPT OUT: FreeCAD runs SCRIPT as a macro; passes if it exits 0 and OUT/result.json says ok.
+# run_gui NAME SCRIPT OUT LIMIT: FreeCAD runs SCRIPT as a macro; passes if it exits 0 within LIMIT
+# seconds and OUT/result.json says ok.
 run_gui() {
-  local name=$1 script=$2 out=$3
+  local name=$1 script=$2 out=$3 limit=$4
   mkdir -p "$out"
   rm -f "$out/result.json"
   IMG2CAD_SMOKE_OUT="$out" timeout -k 10 "$limit" xvfb-run -a -s "-screen 0 1600x1000x24" \
@@ -41,11 +42,12 @@ run_gui() {
 }
 
 status=0
-run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" || status=1
+run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" "$limit" || status=1
 # The Image to CAD panel needs the shipped model weights (stage 1 and the chair assembler).
 weights="$root/inference/img2cad/weights"
 if [ -f "$weights/structure-builtin.safetensors" ] && [ -f "$weights/assembler-chair.safetensors" ]; then
-  run_gui "gui panel" "$root/tests/freecad/gui_panel.py" "$IMG2CAD_SMOKE_OUT/panel" || status=1
+  # model loading and stage-2 sampling on two busy cores take minutes
+  run_gui "gui panel" "$root/tests/freecad/gui_panel.py" "$IMG2CAD_SMOKE_OUT/panel" "${IMG2CAD_PANEL_TIMEOUT:-480}" || status=1
 else
   echo "gui panel: SKIPPED (no shipped weights in $weights)"
 fi

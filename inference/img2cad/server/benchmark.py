@@ -1,7 +1,8 @@
 """Speed and memory of the server as a user meets them:
 ``python -m img2cad.server.benchmark IMAGE... [--runs N] [--category CAT]`` prints JSON with
 the cold start (process start -> address line -> models loaded -> first answer), the warm
-latency per image (median of N predict calls, one candidate, STL + STEP, CAD build included)
+latency per image (median of N predict calls, one candidate, STL + STEP, CAD build included;
+a call that ends in an error, e.g. no buildable candidate, counts and is listed)
 and the resident memory of the server and its kernel child."""
 
 import argparse
@@ -46,35 +47,38 @@ def main(argv=None):
     p.add_argument("images", nargs="+")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--category", default="auto")
+    p.add_argument("--structure-model", metavar="PATH", help="stage-1 weights for the server (default: shipped)")
     args = p.parse_args(argv)
     os.environ["IMG2CAD_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="img2cad-bench-")
     started = time.monotonic()
-    process, address, token_file = client.start_server(sys.executable)
+    options = ["--structure-model", args.structure_model] if args.structure_model else []
+    process, address, token_file = client.start_server(sys.executable, options)
     first_line = time.monotonic() - started
     try:
         with client.Client.from_token_file(address, token_file) as c:
             ready = _wait_for_models(c, args.category)
             loaded = time.monotonic() - started
-            mark = time.monotonic()
             params = {"category": args.category, "candidates": 1, "formats": ["stl", "step"]}
-            c.call("predict", dict(params, image=os.path.abspath(args.images[0])), timeout=READY_LIMIT_S)
-            first_answer = time.monotonic() - mark
-            per_image, stages = {}, {}
+            first_answer, _ = _timed(c, dict(params, image=os.path.abspath(args.images[0])))
+            per_image, stages, failures = {}, {}, []
             for image in args.images:
                 times = []
-                for _ in range(args.runs):
-                    mark = time.monotonic()
-                    reply = c.call("predict", dict(params, image=os.path.abspath(image)), timeout=READY_LIMIT_S)
-                    times.append(time.monotonic() - mark)
-                    for stage, seconds in reply["seconds"].items():
-                        stages.setdefault(stage, []).append(seconds)
+                for run in range(args.runs):
+                    seconds, reply = _timed(c, dict(params, image=os.path.abspath(image), seed=run))
+                    times.append(seconds)
+                    if isinstance(reply, client.ServerError):
+                        failures.append("%s: %s" % (image, reply.message))
+                        continue
+                    for stage, spent in reply["seconds"].items():
+                        stages.setdefault(stage, []).append(spent)
                 per_image[image] = round(statistics.median(times), 3)
             result = {
                 "cold_start_s": {"address_line": round(first_line, 3), "models_loaded": round(loaded, 3),
                                  "first_predict": round(first_answer, 3), "models": ready},
                 "warm_latency_s": {"median_over_images": round(statistics.median(per_image.values()), 3),
                                    "per_image": per_image, "runs_per_image": args.runs,
-                                   "stage_medians": {k: round(statistics.median(v), 4) for k, v in stages.items()}},
+                                   "stage_medians": {k: round(statistics.median(v), 4) for k, v in stages.items()},
+                                   "failed_runs": failures},
                 "memory_mb": {"rss": rss_mb(process.pid), "peak_rss": rss_mb(process.pid, "VmHWM")},
                 "cpus": os.cpu_count(),
             }
@@ -86,6 +90,16 @@ def main(argv=None):
             process.kill()
     print(json.dumps(result, indent=1))
     return 0
+
+
+def _timed(connection, params):
+    """(seconds, reply or the ServerError): an answer that is an error still counts as latency."""
+    mark = time.monotonic()
+    try:
+        reply = connection.call("predict", params, timeout=READY_LIMIT_S)
+    except client.ServerError as e:
+        reply = e
+    return time.monotonic() - mark, reply
 
 
 def _wait_for_models(connection, category):

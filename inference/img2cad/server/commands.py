@@ -10,7 +10,6 @@ convert: photos -> DIR/<stem>.FCStd, .step, .img2cad.json and .overlay.png (the 
 """
 
 import csv
-import functools
 import io
 import json
 import os
@@ -36,9 +35,8 @@ def serve(args):
     except ValueError as e:
         print("error: %s" % e, file=sys.stderr)
         return 2
-    models = pipeline.Models(
-        functools.partial(_load_stage, "stage1.predictor", "load_predictor", args.structure_model),
-        functools.partial(_load_stage, "stage2.assembler", "load_assembler", args.assembler_model))
+    models = pipeline.Models(pipeline.predictor_loader(args.structure_model),
+                             pipeline.assembler_loader(args.assembler_model))
     kernel = kernel_worker.KernelWorker()
     work = pipeline.Pipeline(models, kernel)
     token, token_file = auth.create_token_file("server-%d.token" % os.getpid())
@@ -69,13 +67,6 @@ def serve(args):
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)
-
-
-def _load_stage(module, function, path):
-    import importlib
-
-    loader = getattr(importlib.import_module("img2cad." + module), function)
-    return loader(path=path) if path else loader()
 
 
 def _remove(path):

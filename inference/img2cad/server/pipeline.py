@@ -32,8 +32,8 @@ class Models:
     of img2cad.stage1 / img2cad.stage2); a failure is remembered and reported by `health`."""
 
     def __init__(self, load_predictor=None, load_assembler=None):
-        self._load_predictor = load_predictor or _default_predictor
-        self._load_assembler = load_assembler or _default_assembler
+        self._load_predictor = load_predictor or predictor_loader(None)
+        self._load_assembler = load_assembler or assembler_loader(None)
         self._loaded, self._errors, self._seconds = {}, {}, {}
         self._lock = threading.Lock()
 
@@ -62,16 +62,23 @@ class Models:
                       else {"loaded": False, "error": self._errors.get(key)}) for key in keys}
 
 
-def _default_predictor():
-    from ..stage1.predictor import load_predictor
+def predictor_loader(path):
+    """load() -> the stage-1 predictor of the weights at `path` (None: the shipped ones)."""
+    def load():
+        from ..stage1.predictor import load_predictor
 
-    return load_predictor()
+        return load_predictor(path=path)
+    return load
 
 
-def _default_assembler(category):
-    from ..stage2.assembler import load_assembler
+def assembler_loader(path):
+    """load(category) -> the stage-2 assembler of the weights stem `path` (None: the shipped
+    weights of that category)."""
+    def load(category):
+        from ..stage2.assembler import load_assembler
 
-    return load_assembler(category=category)
+        return load_assembler(path=path, category=category)
+    return load
 
 
 class Pipeline:

@@ -4,9 +4,10 @@ Every view of every train-split object is one example (view 0 is frontal, the ot
 arbitrary). Teacher-forced cross-entropy over the structure tokens, AdamW with warm-up
 and cosine decay, bf16 autocast on CPU, light photometric and shift augmentation.
 Every `eval_every` steps the model decodes (greedy, grammar-constrained) a fixed subset
-of the val split; the best exact-match rate (then the lowest val loss) is kept as
-`structure-builtin.safetensors` in the output folder, and `checkpoint.pt` holds
-everything `--resume` needs to continue the same run bit for bit.
+of the val split; the weights with the lowest val token loss are kept as
+`structure-builtin.safetensors` in the output folder (the exact-match rate is logged and
+recorded, but at the low rates a small model reaches it is too noisy to select on), and
+`checkpoint.pt` holds everything `--resume` needs to continue the same run.
 """
 
 import math
@@ -220,7 +221,7 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
             tick, running = time.monotonic(), []
         if step % eval_every == 0 or step == steps:
             exact, vloss = validate(model, vocab, limits, val)
-            better = (exact, -vloss) > (record["val_exact"], -record["val_loss"])
+            better = vloss < record["val_loss"]
             log("val at step %d: exact %.3f  loss %.4f%s" % (step, exact, vloss, "  (best so far)" if better else ""))
             if better:
                 record = {"step": step, "val_exact": exact, "val_loss": vloss}
