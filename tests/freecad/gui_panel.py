@@ -56,7 +56,7 @@ def ink_fraction(image):
 
 
 def run():
-    from freecad_img2cad import client, commands, preferences, taskpanel
+    from freecad_img2cad import builder, client, commands, preferences, taskpanel
 
     FreeCAD.ParamGet(preferences.PATH).SetString("PythonExecutable", os.path.join(REPO, ".venv", "bin", "python"))
     FreeCADGui.activateWorkbench("Img2CADWorkbench")
@@ -98,8 +98,9 @@ def run():
     panel.accept()
     QtGui.QApplication.processEvents()
     check(not FreeCADGui.Control.activeDialog(), "OK closed the panel")
-    bodies = [o for o in doc.Objects if o.TypeId == "PartDesign::Body"]
-    check(len(bodies) == parts, "the chosen candidate was built: %d bodies for %d parts" % (len(bodies), parts))
+    model = builder.find_model(doc)
+    check(len(model.part_containers) == parts and all(model.part_bodies.values()),
+          "the chosen candidate was built: %d parts, %d bodies" % (parts, len(model.bodies)))
     check(doc.UndoNames == [commands.IMPORT_TRANSACTION], "as one undo step")
     check(not [o.Name for o in doc.Objects if "Invalid" in o.State], "no invalid feature")
 
