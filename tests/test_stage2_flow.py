@@ -84,13 +84,14 @@ def test_the_transition_loss_is_the_plain_mixture_nll_when_t_low_is_zero(batch, 
     eps = torch.randn(batch.values.shape, generator=gen)
     tv = t.view(-1, 1, 1, 1)
     x_t = torch.where(batch.mask, (1 - tv) * batch.values + tv * eps, torch.zeros_like(eps))
-    mix = model(batch, x_t, t)
+    with torch.no_grad():
+        mix = model(batch, x_t, t)
     means, log_std = flow.x0_mixture(mix, x_t, t)
     m = batch.mask[..., None, :].float()
     z = (batch.values[..., None, :] - means) / torch.exp(log_std)
     comp = ((-0.5 * z * z - log_std - 0.5 * np.log(2 * np.pi)) * m).sum(-1) + torch.log_softmax(mix.logits, -1)
     ll = torch.logsumexp(comp, -1) / batch.mask.sum(-1).clamp(min=1)
-    assert abs(value - float(-ll[batch.mask.any(-1)].mean())) < 1e-4
+    assert abs(value - (-ll[batch.mask.any(-1)].mean()).item()) < 1e-4
 
 
 @pytest.mark.parametrize("order", [1, 2])
