@@ -20,12 +20,8 @@ failed=()
 echo "== venv tests (pytest)"
 .venv/bin/python -m pytest -q tests "$@" || failed+=("pytest")
 echo "== FreeCAD tests (freecadcmd -t freecad_img2cad.selftest)"
-# FreeCAD prints recompute progress bars on stdout; the test report goes to stderr.
-fc_log=$(mktemp /tmp/img2cad-freecadcmd-XXXXXX.log)
-if ! freecadcmd -t freecad_img2cad.selftest >"$fc_log"; then
-  failed+=("freecadcmd"); echo "-- last lines of freecadcmd's stdout:" >&2; tail -c 4000 "$fc_log" | tr '\t' ' ' | tr -s ' ' >&2
-fi
-rm -f "$fc_log"
+# FreeCAD draws recompute progress bars into the same stream as the test report: strip them.
+freecadcmd -t freecad_img2cad.selftest 2>&1 | sed -E 's/[[:space:]]*\([0-9]+ %\)//g' || failed+=("freecadcmd")
 echo "== GUI smoke test (xvfb-run freecad)"
 bash tests/freecad/gui_smoke.sh || failed+=("gui")
 

@@ -97,11 +97,11 @@ def test_train_refuses_a_folder_without_datasets(tmp_path, capsys):
 
 
 def test_evaluate_reports_every_category_and_view_kind(trained, tmp_path):
-    from img2cad.stage1 import commands
+    from img2cad import cli
 
     root, out = trained
     report_file = tmp_path / "report.json"
-    args = commands.parser().parse_args(["structure", "--data", str(root / "data"), "--weights",
+    args = cli.parser().parse_args(["evaluate", "structure", "--data", str(root / "data"), "--weights",
                                          str(out / "structure-builtin.safetensors"), "--split", "train",
                                          "--threads", "1", "--timing", "2", "--out", str(report_file)])
     assert args.run(args) == 0

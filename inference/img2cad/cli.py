@@ -98,9 +98,10 @@ def parser():
     gen.add_argument("--size", type=int, default=512, help="render size in pixels")
     g.set_defaults(run=_data)
 
-    # Subcommands of later stages register below, each in its own block:
-    # [stage 1: train structure]
-    from .stage1 import commands as stage1_commands  # argparse only; torch loads when a command runs
+    # The model stages and the server own their options; their modules import only argparse here.
+    from .server import cli_parsers as server_parsers
+    from .stage1 import commands as stage1_commands
+    from .stage2 import commands as stage2_commands
 
     t = sub.add_parser("train", help="train the models")
     train_sub = t.add_subparsers(dest="model", required=True)
@@ -110,15 +111,12 @@ def parser():
     tv = train_sub.add_parser("vlm", help="fine-tune a LoRA adapter for a local Qwen2-VL / Mllama model on generated data")
     stage1_commands.add_finetune_arguments(tv)
     tv.set_defaults(run=stage1_commands.finetune)
-    # [stage 2: train assembler]
-    from .stage2 import commands as stage2_commands  # argparse only; torch loads when a command runs
-
     stage2_commands.add_train_parser(train_sub)
+
     ev = sub.add_parser("evaluate", help="benchmark the models on a generated dataset's test split")
     evaluate_sub = ev.add_subparsers(dest="model", required=True)
+    stage1_commands.add_evaluate_parser(evaluate_sub)
     stage2_commands.add_evaluate_parser(evaluate_sub)
-    # [server: serve, predict, convert]
-    from .server import cli_parsers as server_parsers  # argparse only; the work loads when a command runs
 
     server_parsers.add_parsers(sub)
     return p

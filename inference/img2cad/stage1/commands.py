@@ -1,8 +1,6 @@
 """Command-line entries of stage 1: `img2cad train structure` (main), `img2cad train vlm`
-(finetune) and the structure benchmark (`python -m img2cad.stage1.commands structure ...`, or `img2cad evaluate
-structure` once the CLI's evaluate group registers add_evaluate_parser)."""
+(finetune) and the structure benchmark `img2cad evaluate structure` (evaluate)."""
 
-import argparse
 import json
 import shlex
 import sys
@@ -146,7 +144,7 @@ def evaluate(args):
 
 
 def add_evaluate_parser(sub):
-    """`evaluate structure` (for the CLI's `evaluate` group, or this module's own parser)."""
+    """`img2cad evaluate structure`."""
     e = sub.add_parser("structure", help="structure metrics of stage 1 per category and view kind")
     e.add_argument("--data", required=True, action="append", metavar="DIR")
     e.add_argument("--weights", default=None, help="default: the shipped weights")
@@ -159,13 +157,3 @@ def add_evaluate_parser(sub):
     e.add_argument("--out", default=None, metavar="FILE", help="also write the JSON report here")
     e.set_defaults(run=evaluate)
 
-
-def parser():
-    p = argparse.ArgumentParser(prog="python -m img2cad.stage1.commands")
-    add_evaluate_parser(p.add_subparsers(dest="model", required=True))
-    return p
-
-
-if __name__ == "__main__":
-    parsed = parser().parse_args()
-    sys.exit(parsed.run(parsed))

@@ -93,7 +93,6 @@ def config_path(weights):
 
 def load_model(path):
     """(model in eval mode, config, Vocabulary, Limits) from shipped or trained weights."""
-    import torch
     from safetensors.torch import load_file
 
     from .model import ModelConfig, StructureModel

@@ -155,7 +155,7 @@ class TrAssembler(nn.Module):
 
     def forward(self, batch, x, t, image_tokens=None):
         """x: [B, P, R, ARGS] noisy standardised values (zero where masked); t: [B] in [0, 1]."""
-        c, w = self.config, self.config.width
+        w = self.config.width
         if image_tokens is None:
             image_tokens = self.encode_image(batch.images)
         B, P, R, A = x.shape
