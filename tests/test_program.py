@@ -256,27 +256,24 @@ def _run(*args):
     return subprocess.run([IMG2CAD, *args], capture_output=True, text=True, timeout=600)
 
 
-def test_validate_command_rejects_each_malformed_file(malformed_dir):
-    files = sorted(str(p) for p in malformed_dir.iterdir())
-    res = _run("validate", *files)
+def _assert_one_error_line_per_file(res, files):
     assert res.returncode != 0
     errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
     assert len(errors) == len(files), res.stderr
     for name, _, where, why in MALFORMED:
         line = next(e for e in errors if (name + ".img2cad.json") in e)
         assert why in line and where in line, line
+
+
+def test_validate_command_rejects_each_malformed_file(malformed_dir):
+    files = sorted(str(p) for p in malformed_dir.iterdir())
+    _assert_one_error_line_per_file(_run("validate", *files), files)
 
 
 def test_build_command_rejects_each_malformed_file_and_writes_nothing(malformed_dir, tmp_path):
     out = tmp_path / "out"
     files = sorted(str(p) for p in malformed_dir.iterdir())
-    res = _run("build", *files, "--out", str(out))
-    assert res.returncode != 0
-    errors = [line for line in res.stderr.splitlines() if line.startswith("error: ")]
-    assert len(errors) == len(files), res.stderr
-    for name, _, where, why in MALFORMED:
-        line = next(e for e in errors if (name + ".img2cad.json") in e)
-        assert why in line and where in line, line
+    _assert_one_error_line_per_file(_run("build", *files, "--out", str(out)), files)
     assert not out.exists() or list(out.iterdir()) == []
 
 

@@ -139,7 +139,6 @@ def _apron_drawers(d, a, rx, ry, ta, bottom, zt):
     n = d.pick((1, 2, 2))
     kind = d.pick(mb.HANDLE_KINDS)
     y_face = -ry - ta / 2 - 3
-    height = zt - bottom - 10
     width = (2 * rx - 80) / n - (10 if n == 2 else 0)
     for i in range(n):
         x = 0.0 if n == 1 else (i - 0.5) * (width + 10)
