@@ -220,6 +220,9 @@ def test_cancel_from_a_second_connection(running, gate):
     params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "name": "desk.png"}
     c, thread, progress = predict_in_background(address, params, replies)
     assert gate.entered.wait(20)
+    deadline = time.monotonic() + 20  # the notifications were sent before the stage ran; let them arrive
+    while len(progress) < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
     job = progress[0]["job"]
     assert [p["stage"] for p in progress[:3]] == ["queued", "decode", "preprocess"]
     with client.Client(address, TOKEN) as other:
