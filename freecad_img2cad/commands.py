@@ -154,42 +154,36 @@ class ImportProgramCommand(_Command):
         fit_view(doc)
 
 
-class ExportProgramCommand(_Command):
+class _ExportCommand(_Command):
+    """Ask for a file name, then write the active model with `export(doc, path)`."""
+
+    def IsActive(self):
+        return _has_document()
+
+    def Activated(self):
+        title = self.menu_text.rstrip("…")
+        path = choose_file(title, self.file_filter, save=True)
+        if not path:
+            return
+        path = with_suffix(path, self.suffixes)
+        try:
+            self.export(FreeCAD.ActiveDocument, path)
+        except USER_ERRORS as e:
+            report_error(title, failure_text(path, e))
+
+
+class ExportProgramCommand(_ExportCommand):
     name = "Img2CAD_ExportProgram"
     menu_text = "Export CAD program…"
     tool_tip = "Save the active Img2CAD model, with your spreadsheet edits, as a program file"
-
-    def IsActive(self):
-        return _has_document()
-
-    def Activated(self):
-        path = choose_file(self.menu_text.rstrip("…"), PROGRAM_FILTER, save=True)
-        if not path:
-            return
-        path = with_suffix(path, (program.SUFFIX,))
-        try:
-            export_program(FreeCAD.ActiveDocument, path)
-        except USER_ERRORS as e:
-            report_error("Export CAD program", failure_text(path, e))
+    file_filter, suffixes, export = PROGRAM_FILTER, (program.SUFFIX,), staticmethod(export_program)
 
 
-class ExportStepCommand(_Command):
+class ExportStepCommand(_ExportCommand):
     name = "Img2CAD_ExportStep"
     menu_text = "Export STEP…"
     tool_tip = "Save the active Img2CAD model as one STEP file with a product per part"
-
-    def IsActive(self):
-        return _has_document()
-
-    def Activated(self):
-        path = choose_file(self.menu_text.rstrip("…"), STEP_FILTER, save=True)
-        if not path:
-            return
-        path = with_suffix(path, (".step", ".stp"))
-        try:
-            export_step(FreeCAD.ActiveDocument, path)
-        except USER_ERRORS as e:
-            report_error("Export STEP", failure_text(path, e))
+    file_filter, suffixes, export = STEP_FILTER, (".step", ".stp"), staticmethod(export_step)
 
 
 class ImageToCADCommand(_Command):
