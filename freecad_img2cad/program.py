@@ -110,6 +110,18 @@ class Loop:
             p = c.end
         return out
 
+    def mapped(self, point, length=lambda r: r):
+        """The loop with every sketch point passed through `point` and every radius through `length`."""
+        curves = []
+        for c in self.curves:
+            if isinstance(c, Line):
+                curves.append(Line(point(c.end)))
+            elif isinstance(c, Arc):
+                curves.append(Arc(point(c.end), c.sweep))
+            else:
+                curves.append(Circle(point(c.center), length(c.radius)))
+        return Loop(None if self.start is None else point(self.start), tuple(curves))
+
     def polygon(self, step_deg=planar.ARC_SAMPLE_DEG):
         """The loop as a closed polygon (arcs and circles sampled)."""
         if self.is_circle:
@@ -643,15 +655,7 @@ def scaled(prog, factor):
         return tuple(v * factor for v in p)
 
     def loop(lp):
-        curves = []
-        for c in lp.curves:
-            if isinstance(c, Line):
-                curves.append(Line(s2(c.end)))
-            elif isinstance(c, Arc):
-                curves.append(Arc(s2(c.end), c.sweep))
-            else:
-                curves.append(Circle(s2(c.center), c.radius * factor))
-        return Loop(None if lp.start is None else s2(lp.start), tuple(curves))
+        return lp.mapped(s2, lambda r: r * factor)
 
     def ext(e):
         profile = Profile(loop(e.profile.outer), tuple(loop(h) for h in e.profile.holes))

@@ -123,18 +123,7 @@ def trapezoid(w_bottom, w_top, h, cx=0.0, y0=0.0):
 
 def moved(loop, dx, dy):
     """The loop translated in its sketch plane."""
-    def p(v):
-        return (v[0] + dx, v[1] + dy)
-
-    curves = []
-    for c in loop.curves:
-        if isinstance(c, Line):
-            curves.append(Line(p(c.end)))
-        elif isinstance(c, Arc):
-            curves.append(Arc(p(c.end), c.sweep))
-        else:
-            curves.append(Circle(p(c.center), c.radius))
-    return Loop(None if loop.start is None else p(loop.start), tuple(curves))
+    return loop.mapped(lambda v: (v[0] + dx, v[1] + dy))
 
 
 # ----------------------------------------------------------------------------- planes
