@@ -62,3 +62,13 @@ def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
     assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
                  str(tmp_path / "missing")]) == 1
     assert "assembler weights not found" in capsys.readouterr().err
+
+
+def test_the_learning_rate_warms_up_then_decays_to_a_tenth_at_the_last_step():
+    from img2cad.stage2 import train
+
+    cfg = train.TrainConfig(data="", category="chair", out="", steps=2000, lr=1e-3)
+    rates = [train.learning_rate(cfg, s) for s in range(cfg.steps + 1)]
+    assert rates[0] < rates[50] < rates[99] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(rates[100:], rates[101:]))
+    assert rates[-1] == pytest.approx(1e-4)

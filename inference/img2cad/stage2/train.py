@@ -3,12 +3,14 @@
 Model selection uses the val split only: every `val_every` steps the loss on a fixed set
 of val batches (fixed noise and times, so it is comparable across evaluations) decides
 whether the weights become the new best (`<out>/assembler.{safetensors,json}`).
+The learning rate warms up, then follows a cosine to a tenth of --lr at --steps.
 `<out>/last.pt` holds everything needed to resume (model, optimiser, step, random states).
 A GPU is used when present; under torchrun (WORLD_SIZE > 1) the model is wrapped in
 DistributedDataParallel, each rank draws its own batches and rank 0 writes the files.
 """
 
 import json
+import math
 import os
 import sys
 import time
@@ -26,6 +28,8 @@ LOG_FILE = "train.log"
 LAST = "last.pt"
 BEST_STEM = "assembler"
 VAL_BATCHES = 4
+WARMUP = 100
+MIN_LR_RATIO = 0.1
 
 
 @dataclass(frozen=True)
@@ -113,7 +117,7 @@ def train(cfg, log=print):
                    for k in range(min(VAL_BATCHES, len(val_set)))]
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
-                          "batch": cfg.batch, "lr": cfg.lr, "seed": cfg.seed, "world_size": world}}
+                          "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -124,6 +128,8 @@ def train(cfg, log=print):
             value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT)
         opt.zero_grad(set_to_none=True)
         value.backward()
+        for group in opt.param_groups:
+            group["lr"] = learning_rate(cfg, step)
         loss_value = value.item()
         torch.nn.utils.clip_grad_norm_(params, cfg.clip)
         opt.step()
@@ -148,6 +154,16 @@ def train(cfg, log=print):
                 sys.stderr.write("\n")
                 log("step %d: train %.4f val %.4f%s" % (step, loss_value, val, " (best)" if improved else ""))
     return best
+
+
+def learning_rate(cfg, step):
+    """Linear warm-up over the first WARMUP steps, then cosine decay to MIN_LR_RATIO·lr at --steps:
+    the decay settles the flow head, which a constant rate leaves noisy at the end of a short run."""
+    warmup = min(WARMUP, max(1, cfg.steps // 10))
+    if step < warmup:
+        return cfg.lr * (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, cfg.steps - warmup))
+    return cfg.lr * (MIN_LR_RATIO + (1.0 - MIN_LR_RATIO) * 0.5 * (1.0 + math.cos(math.pi * progress)))
 
 
 class _Wrapped:
