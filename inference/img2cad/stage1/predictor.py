@@ -16,19 +16,12 @@ import numpy as np
 from freecad_img2cad import program
 from freecad_img2cad.structure import Structure
 
+from ..weightfiles import WeightsError, read_metadata, read_tensors
 from . import tokens
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
 DEFAULT_WEIGHTS = os.path.join(WEIGHTS_DIR, "structure-builtin.safetensors")
 FORMAT = "img2cad-structure-model"
-
-
-class WeightsError(RuntimeError):
-    """Model weights are missing or do not fit this code: `path` says which file, `reason` why."""
-
-    def __init__(self, path, reason):
-        self.path, self.reason = path, reason
-        super().__init__("%s: %s" % (path, reason))
 
 
 @dataclass
@@ -93,21 +86,11 @@ def config_path(weights):
 
 def load_model(path):
     """(model in eval mode, config, Vocabulary, Limits) from shipped or trained weights."""
-    from safetensors.torch import load_file
-
     from .model import ModelConfig, StructureModel
 
     cfg_file = config_path(path)
-    for p in (path, cfg_file):
-        if not os.path.isfile(p):
-            raise WeightsError(p, "missing (train with `img2cad train structure`, or pass the weights' path)")
-    try:
-        with open(cfg_file, encoding="utf-8") as f:
-            config = json.load(f)
-    except ValueError as e:
-        raise WeightsError(cfg_file, "not valid JSON (%s)" % e) from None
-    if config.get("format") != FORMAT:
-        raise WeightsError(cfg_file, "not a structure model config (format %r)" % config.get("format"))
+    config = read_metadata(cfg_file, path, FORMAT,
+                           "missing (train with `img2cad train structure`, or pass the weights' path)")
     vocab = tokens.Vocabulary()
     if config.get("tokens") != list(vocab.tokens):
         raise WeightsError(cfg_file, "its token vocabulary (%d tokens) differs from this code's (%d tokens): "
@@ -120,10 +103,7 @@ def load_model(path):
     if config.get("config_hash") != config_hash(config):
         raise WeightsError(cfg_file, "config_hash %r does not match its contents" % config.get("config_hash"))
     model = StructureModel(model_cfg)
-    try:
-        state = load_file(path)
-    except Exception as e:  # safetensors raises its own error types
-        raise WeightsError(path, "unreadable safetensors file (%s)" % e) from None
+    state, _ = read_tensors(path)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))

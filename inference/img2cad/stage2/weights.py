@@ -11,18 +11,13 @@ import os
 
 from freecad_img2cad import files
 
+from ..weightfiles import WeightsError, read_metadata, read_tensors
 from . import encoding
 from .model import ModelConfig, TrAssembler
 
 FORMAT = "img2cad-assembler"
 VERSION = 1
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
-
-
-class WeightsError(ValueError):
-    def __init__(self, path, reason):
-        self.path, self.reason = path, reason
-        super().__init__("%s: %s" % (path, reason))
 
 
 def config_hash(config, standardiser, shift):
@@ -55,23 +50,14 @@ def weights_id(stem, digest):
 
 def load(stem, category=None):
     """(model in eval mode, standardiser, shift, metadata) from `stem` (.json/.safetensors optional)."""
-    from safetensors import SafetensorError
-    from safetensors.torch import load_file, safe_open
-
     for suffix in (".json", ".safetensors"):
         if stem.endswith(suffix):
             stem = stem[:-len(suffix)]
     meta_path, tensor_path = stem + ".json", stem + ".safetensors"
-    for path in (meta_path, tensor_path):
-        if not os.path.isfile(path):
-            raise WeightsError(path, "assembler weights not found (train them with `img2cad train assembler`)")
-    try:
-        with open(meta_path, encoding="utf-8") as f:
-            meta = json.load(f)
-    except (OSError, ValueError) as e:
-        raise WeightsError(meta_path, "unreadable (%s)" % e) from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != VERSION:
-        raise WeightsError(meta_path, "not %s version %d weights metadata" % (FORMAT, VERSION))
+    meta = read_metadata(meta_path, tensor_path, FORMAT,
+                         "assembler weights not found (train them with `img2cad train assembler`)")
+    if meta.get("version") != VERSION:
+        raise WeightsError(meta_path, "%s version %r, this code reads version %d" % (FORMAT, meta.get("version"), VERSION))
     try:
         config = ModelConfig.from_dict(meta["model"])
         standardiser = encoding.Standardiser.from_dict(meta["standardiser"])
@@ -83,12 +69,8 @@ def load(stem, category=None):
     digest = config_hash(config, standardiser, shift)
     if digest != meta.get("config_hash"):
         raise WeightsError(meta_path, "config hash %s does not match its contents (%s)" % (meta.get("config_hash"), digest))
-    try:
-        with safe_open(tensor_path, "pt") as f:
-            tensor_hash = (f.metadata() or {}).get("config_hash")
-        state = load_file(tensor_path)
-    except (SafetensorError, OSError) as e:
-        raise WeightsError(tensor_path, "unreadable safetensors file (%s)" % e) from None
+    state, header = read_tensors(tensor_path)
+    tensor_hash = header.get("config_hash")
     if tensor_hash != digest:
         raise WeightsError(tensor_path, "tensors belong to config %s, the metadata is config %s" % (tensor_hash, digest))
     model = TrAssembler(config)
