@@ -121,7 +121,8 @@ class Predictor:
         if self.connection is None:
             self.connection, self.started = client.connect(self.args.server, self.args.token_file,
                                                            python=self.args.python)
-        params = {"image": os.path.abspath(path), "name": path, "category": self.args.category, "formats": []}
+        params = {"image": os.path.abspath(path), "name": path, "category": self.args.category, "formats": [],
+                  "keep": 1}  # only the best candidate is used: build only that one
         if self.args.known_dimension:
             params["known_dimension"] = self.args.known_dimension
         reply = self.connection.call("predict", params, progress=_print_server_progress)
@@ -216,6 +217,8 @@ def _print_progress(fraction, message):
 
 
 def _print_server_progress(params):
+    if "step" in params:
+        return  # the sampling steps, one notification each: the stage's summary line follows
     print("server: %s %3.0f%% %s" % (params.get("stage", ""), 100 * params.get("fraction", 0.0),
                                      params.get("message", "")), flush=True)
 

@@ -44,11 +44,14 @@ def test_serve_prints_its_address_then_answers_and_shuts_down(tmp_path):
         process.wait()
 
 
-def test_serve_refuses_a_public_address_unless_asked(tmp_path):
+def test_serve_refuses_a_public_address_unless_asked_and_zero_threads(tmp_path):
     env = dict(os.environ, IMG2CAD_RUNTIME_DIR=str(tmp_path))
     done = subprocess.run([sys.executable, "-m", "img2cad.cli", "serve", "--host", "0.0.0.0"], env=env,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "--allow-remote" in done.stderr and done.stdout == ""
+    done = subprocess.run([sys.executable, "-m", "img2cad.cli", "serve", "--threads", "0"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "--threads must be at least 1" in done.stderr and done.stdout == ""
 
 
 def test_known_dimensions_scale_the_program():

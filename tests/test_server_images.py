@@ -121,18 +121,3 @@ def test_cluttered_background_keeps_the_object():
     truth[50:210, 110:220] = True
     iou = (mask & truth).sum() / (mask | truth).sum()
     assert iou > 0.8
-
-
-def test_overlay_fits_the_drawn_model_onto_the_object_beside_the_photo():
-    from img2cad.server import overlay
-
-    photo = np.full((200, 200, 3), 200, np.uint8)
-    mask = np.zeros((200, 200), bool)
-    mask[40:160, 70:130] = True  # the object: 60 x 120 px
-    drawn = np.full((200, 200, 3), 255, np.uint8)
-    drawn[10:40, 10:25] = (0, 0, 255)  # the model rendered small in a corner: 15 x 30 px
-    out = overlay.blend(photo, mask, drawn)
-    assert out.shape == (200, 400, 3) and (out[:, :200] == photo).all()  # the photo, untouched, on the left
-    blue = (out[:, 200:, 2].astype(int) - out[:, 200:, 0]) > 60
-    x0, y0, x1, y1 = box_of(blue)
-    assert abs(x0 - 70) <= 2 and abs(x1 - 130) <= 2 and abs(y0 - 40) <= 2 and abs(y1 - 160) <= 2

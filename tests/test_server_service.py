@@ -10,11 +10,16 @@ import threading
 import time
 
 import numpy as np
+import torch
 import pytest
 from PIL import Image
 
-from freecad_img2cad import client
+from freecad_img2cad import client, program, structure
 from img2cad.server import auth, kernel_worker, pipeline, protocol, service
+from img2cad.stage1.predictor import StructurePrediction
+from img2cad.stage2 import encoding
+from img2cad.stage2.assembler import Assembler
+from img2cad.stage2.model import ModelConfig, TrAssembler
 
 TOKEN = "t0ken-for-tests"
 
@@ -325,3 +330,162 @@ def test_unix_socket_is_private_and_serves(kernel, gate, tmp_path):
         server.shutdown()
         thread.join(10)
     assert not os.path.exists(path)  # removed when the server stops
+
+
+def disc_table():
+    loop = program.Loop(None, (program.Circle((0.0, 0.0), 400.0),))
+    top = program.Extrusion(program.Plane((0.0, 0.0, 700.0)), program.Profile(loop), program.Extent("one_sided", 30.0))
+    return program.Program("table", (program.Part("top", 0, (top,)),))
+
+
+class DiscStructure:
+    """Stage 1 that always proposes the structure of a one-disc table."""
+
+    def predict(self, image, category="auto", n=1):
+        return [StructurePrediction(structure.structure_of(disc_table()), 0.0, "test")]
+
+
+def tiny_assembler(category):
+    """A real stage 2 with a tiny untrained network: its sampling runs step by step."""
+    cfg = ModelConfig("table", "full", width=16, heads=2, row_depth=1, global_depth=1, ffn=16, components=2,
+                      vocabulary=program.VOCABULARY["table"])
+    prog = disc_table()
+    fitted = encoding.Standardiser.fit([(encoding.template(structure.structure_of(prog)), encoding.encode(prog))])
+    return Assembler(TrAssembler(cfg), fitted, 0.5, {"id": "tiny"})
+
+
+def test_cancel_during_stage_2_sampling_stops_it_promptly(kernel):
+    models = pipeline.Models(DiscStructure, tiny_assembler)
+    server = service.Server(TOKEN, pipeline.Pipeline(models, kernel).methods(), models.describe)
+    address = server.listen_tcp("127.0.0.1", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    sent = []
+
+    def cancel_once_sampling(params):
+        if params["stage"] == "assemble" and "step" in params["message"] and not sent:
+            with client.Client(address, TOKEN) as other:
+                assert other.call("cancel", {"job": params["job"]})["cancelled"] is True
+            sent.append((time.monotonic(), params["message"]))
+        elif sent:
+            sent.append((time.monotonic(), params["message"]))
+
+    try:
+        params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "category": "table", "steps": 1000,
+                  "guidance": False}
+        with client.Client(address, TOKEN, timeout=60) as c:
+            with pytest.raises(client.ServerError) as e:
+                c.call("predict", params, progress=cancel_once_sampling, timeout=60)
+            answered = time.monotonic()
+            assert e.value.code == protocol.CANCELLED
+            assert answered - sent[0][0] < 5.0
+            assert "step 1000 of 1000" not in " ".join(message for _, message in sent)  # stopped mid-sampling
+            assert c.call("health")["queue"] == {"waiting": 0, "limit": service.DEFAULT_QUEUE, "running": False}
+        assert server.jobs == {}
+    finally:
+        server.shutdown()
+
+
+def test_predict_builds_only_in_the_kernel_child_and_stops_at_keep(kernel, monkeypatch):
+    """Stage 2 leaves the build to the guarded kernel child (an in-process build here would
+    fail the request), and `keep` stops building once that many candidates are built."""
+    import img2cad.kernel
+
+    def unguarded(prog):
+        raise AssertionError("built in the server process")
+
+    monkeypatch.setattr(img2cad.kernel, "build", unguarded)
+    models = pipeline.Models(DiscStructure, tiny_assembler)
+    server = service.Server(TOKEN, pipeline.Pipeline(models, kernel).methods(), models.describe)
+    address = server.listen_tcp("127.0.0.1", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "category": "table", "steps": 4,
+                  "candidates": 3, "formats": ["stl"]}
+        with client.Client(address, TOKEN, timeout=60) as c:
+            every = c.call("predict", params, timeout=60)
+            built = []
+            one = c.call("predict", dict(params, keep=1), progress=lambda p: built.append(p["stage"] == "build"),
+                         timeout=60)
+        assert len(every["candidates"]) == 3 and len(one["candidates"]) == 1 and sum(built) == 1
+        assert one["candidates"][0]["program"] == every["candidates"][0]["program"]  # the most typical sample
+        for candidate in every["candidates"]:
+            assert candidate["solids"] == 1 and base64.b64decode(candidate["stl"])[80:84] != b"\0\0\0\0"
+    finally:
+        server.shutdown()
+
+
+def test_a_request_whose_samples_all_fail_draws_again_with_new_seeds(kernel, monkeypatch):
+    from img2cad.stage2 import assembler
+
+    seeds, good = [], {"from": 1}
+    exact = encoding.encode(disc_table())
+    tiny = tiny_assembler("table")
+
+    def drawn(model, batch, seed=0, **kw):
+        """Every sample unbuildable (not finite) until draw number good["from"]."""
+        seeds.append(seed)
+        t = encoding.template(structure.structure_of(disc_table()))
+        x = tiny.standardiser.forward(t, exact) if len(seeds) > good["from"] else np.full(t.mask.shape, np.nan)
+        return torch.from_numpy(np.asarray(x, np.float32)).expand(batch.mask.shape).clone()
+
+    monkeypatch.setattr(assembler.flow, "sample", drawn)
+    models = pipeline.Models(DiscStructure, lambda category: tiny)
+    server = service.Server(TOKEN, pipeline.Pipeline(models, kernel).methods(), models.describe)
+    address = server.listen_tcp("127.0.0.1", 0)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    try:
+        params = {"image_base64": base64.b64encode(photo_bytes()).decode(), "category": "table", "seed": 5,
+                  "formats": []}
+        with client.Client(address, TOKEN, timeout=60) as c:
+            reply = c.call("predict", params, timeout=60)
+            assert seeds == [5, 1005] and len(reply["candidates"]) == 1
+            assert [r["attempt"] for r in reply["rejected"]] == [0] and "finite" in reply["rejected"][0]["error"]
+            seeds.clear()
+            good["from"] = 99
+            with pytest.raises(client.ServerError) as e:
+                c.call("predict", params, timeout=60)
+            assert e.value.code == protocol.BAD_INPUT and "no candidate could be built" in e.value.message
+            assert seeds == [5, 1005, 2005]  # gave up after pipeline.RESAMPLES new draws
+    finally:
+        server.shutdown()
+
+
+def test_builds_queued_with_large_requests_and_replies_do_not_deadlock():
+    """Four builds with a noisy photo each (0.8 MB in, an overlay of more than 0.5 MB out) are queued before
+    the first reply is read: far more than the pipes hold, in both directions at once."""
+    worker = kernel_worker.KernelWorker()
+    rng = np.random.default_rng(0)
+    photo = rng.integers(0, 256, (512, 512, 3), dtype=np.uint8)
+    mask = np.zeros((512, 512), bool)
+    mask[100:400, 150:350] = True
+    results = []
+
+    def queue_then_collect():
+        for width in (400.0, 500.0, 600.0, 700.0):
+            worker.submit({"program": box_program(width), "formats": ["stl", "overlay"], "photo": photo, "mask": mask})
+        results.extend(worker.collect(time.monotonic() + 120, lambda: None) for _ in range(4))
+
+    thread = threading.Thread(target=queue_then_collect, daemon=True)
+    try:
+        thread.start()
+        thread.join(120)
+        assert not thread.is_alive(), "parent and kernel child deadlocked"
+    finally:
+        worker.stop()  # also unblocks a deadlocked send
+    assert [r["volume"] for r in results] == pytest.approx([w * 300 * 40 for w in (400.0, 500.0, 600.0, 700.0)])
+    assert all(len(r["overlay"]) > 500_000 for r in results)
+
+
+def test_a_crash_fails_only_its_build_and_the_queued_ones_go_to_a_fresh_child():
+    worker = kernel_worker.KernelWorker()
+    try:
+        worker.submit({"program": box_program(400.0), "formats": [], "stem": "first"})
+        worker.submit({"program": box_program(500.0), "formats": []})
+        os.kill(worker._process.pid, 9)  # the child dies (as OCCT can make it) with both builds queued
+        with pytest.raises(protocol.RpcError) as e:
+            worker.collect(time.monotonic() + 60, lambda: None)
+        assert e.value.code == protocol.BAD_INPUT and "crashed" in e.value.message and "first" in e.value.message
+        assert worker.collect(time.monotonic() + 120, lambda: None)["volume"] == pytest.approx(500.0 * 300 * 40)
+        assert worker.pending == 0
+    finally:
+        worker.stop()

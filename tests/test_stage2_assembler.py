@@ -11,7 +11,7 @@ import torch
 
 from freecad_img2cad import program, structure
 from img2cad import kernel
-from img2cad.stage2 import encoding, weights
+from img2cad.stage2 import assembler, encoding, weights
 from img2cad.stage2.assembler import load_assembler
 from img2cad.stage2.model import ModelConfig, TrAssembler
 
@@ -111,3 +111,79 @@ def test_the_shipped_default_weights_load_when_present():
         pytest.skip("no shipped chair weights in this checkout")
     a = load_assembler(category="chair")
     assert a.category == "chair" and a.meta["training"]["data_seed"] is not None
+
+
+def _sampler_drawing(monkeypatch, a, prog, offsets=None):
+    """Make the assembler's sampler return `prog` itself (standardised) for every draw, draw k
+    moved by offsets[k] at the given {(part, row, column): [per draw]} entries."""
+    t = encoding.template(structure.structure_of(prog))
+    exact = torch.from_numpy(a.standardiser.forward(t, encoding.encode(prog)))
+
+    def drawn(model, batch, **kw):
+        x = exact.expand(batch.mask.shape).clone()
+        for entry, per_draw in (offsets or {}).items():
+            for k, offset in enumerate(per_draw):
+                x[(k,) + entry] += offset
+        return x
+
+    monkeypatch.setattr(assembler.flow, "sample", drawn)
+
+
+def test_programs_come_most_typical_first(tmp_path, monkeypatch):
+    """Five draws of the disc radius: four agree, one is far off. The consensus draw comes
+    first, the outlier last, whatever order the sampler produced them in."""
+    prog = _round_table()
+    a = load_assembler(_save(tmp_path, "regression", prog, zero_head=True), "table")
+    s = structure.structure_of(prog)
+    radius = next(k for k, path in encoding.attribute_paths(s).items() if path.endswith("radius"))
+    std = a.standardiser.std[encoding.template(s).commands[radius[:2]], radius[2]]
+    _sampler_drawing(monkeypatch, a, prog, {radius: [30.0 / std, 2.0 / std, 0.0, -1.0 / std, -3.0 / std]})
+    out = a.sample(IMAGE, s, n=5, steps=2, guidance=False)
+    radii = [p.parts[0].extrusions[0].profile.outer.curves[0].radius for p in out]
+    assert radii == pytest.approx([400.0, 399.0, 402.0, 397.0, 430.0], abs=1e-3)
+    assert assembler.typical_first([np.zeros(2), np.ones(2)], np.ones(2, bool)) == [0, 1]  # a tie keeps the order
+    assert assembler.typical_first([np.ones(2)], np.ones(2, bool)) == [0]
+
+
+def test_build_false_validates_but_leaves_the_build_to_the_caller(tmp_path, monkeypatch):
+    """A cut that removes its whole part is a valid program but cannot be built: dropped by
+    the in-process build, returned (in the object frame) when the caller builds it itself."""
+    def square(half):
+        corners = ((half, -half), (half, half), (-half, half), (-half, -half))
+        return program.Profile(program.Loop((-half, -half), tuple(program.Line(c) for c in corners)))
+
+    plane = program.Plane((10.0, 0.0, 100.0))
+    top = program.Extrusion(plane, square(50.0), program.Extent("one_sided", 20.0))
+    cut = program.Extrusion(plane, square(80.0), program.Extent("symmetric", 50.0), "cut")
+    prog = program.Program("table", (program.Part("top", 0, (top, cut)),))
+    a = load_assembler(_save(tmp_path, "regression", prog, zero_head=True), "table")
+    s = structure.structure_of(prog)
+    _sampler_drawing(monkeypatch, a, prog)
+    assert a.sample(IMAGE, s, n=1, steps=2, guidance=False) == []
+    assert "cut" in a.last_report["dropped"][0]
+    out = a.sample(IMAGE, s, n=1, steps=2, guidance=False, build=False)
+    assert len(out) == 1 and program.bounding_box(out[0])[0] == pytest.approx((-50.0, -50.0, 0.0), abs=1e-6)
+    with pytest.raises(kernel.KernelError):
+        kernel.build(out[0])
+
+
+def test_on_step_sees_every_step_and_can_stop_the_sampling(tmp_path):
+    stem = _save(tmp_path, "full", _round_table(), zero_head=False)
+    a = load_assembler(stem, "table")
+    s = structure.structure_of(_round_table())
+    seen = []
+    a.sample(IMAGE, s, n=2, steps=3, guidance=False, on_step=lambda i, steps: seen.append((i, steps)))
+    assert seen == [(0, 3), (1, 3), (2, 3)]
+
+    class Stop(Exception):
+        pass
+
+    def stop(i, steps):
+        seen.append(i)
+        if i == 1:
+            raise Stop()
+
+    seen.clear()
+    with pytest.raises(Stop):
+        a.sample(IMAGE, s, n=1, steps=5, guidance=False, on_step=stop)
+    assert seen == [0, 1]

@@ -1,9 +1,10 @@
 """Speed and memory of the server as a user meets them:
 ``python -m img2cad.server.benchmark IMAGE... [--runs N] [--category CAT]`` prints JSON with
 the cold start (process start -> address line -> models loaded -> first answer), the warm
-latency per image (median of N predict calls, one candidate, STL + STEP, CAD build included;
-a call that ends in an error, e.g. no buildable candidate, counts and is listed)
-and the resident memory of the server and its kernel child."""
+latency per image (median of N predict calls with `img2cad predict`'s defaults: its number of
+candidates, the best one built, STL + STEP, CAD build included; a call that ends in an error,
+e.g. no buildable candidate, counts and is listed) and the resident memory of the server
+process and of its kernel child."""
 
 import argparse
 import json
@@ -16,13 +17,25 @@ import time
 
 from freecad_img2cad import client
 
+from .cli_parsers import DEFAULT_CANDIDATES
+
 READY_LIMIT_S = 600
 
 
-def rss_mb(pid, field="VmRSS"):
-    """Resident (or, with VmHWM, peak resident) memory of `pid` and its children, in MB."""
+def memory_mb(pid):
+    """Resident and peak resident memory (MB) of the server process alone, of its children
+    (the kernel child) and of both together."""
+    children = _children(pid)
+    figures = {"server_rss": rss_mb([pid]), "server_peak_rss": rss_mb([pid], "VmHWM"),
+               "kernel_child_rss": rss_mb(children), "kernel_child_peak_rss": rss_mb(children, "VmHWM")}
+    figures["total_rss"] = round(figures["server_rss"] + figures["kernel_child_rss"], 1)
+    return figures
+
+
+def rss_mb(pids, field="VmRSS"):
+    """Resident (or, with VmHWM, peak resident) memory of the processes `pids`, in MB."""
     total = 0
-    for p in [pid] + _children(pid):
+    for p in pids:
         try:
             with open("/proc/%d/status" % p) as f:
                 total += next(int(line.split()[1]) for line in f if line.startswith(field + ":"))
@@ -47,6 +60,7 @@ def main(argv=None):
     p.add_argument("images", nargs="+")
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--category", default="auto")
+    p.add_argument("--candidates", type=int, default=DEFAULT_CANDIDATES)
     p.add_argument("--structure-model", metavar="PATH", help="stage-1 weights for the server (default: shipped)")
     args = p.parse_args(argv)
     os.environ["IMG2CAD_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="img2cad-bench-")
@@ -58,7 +72,7 @@ def main(argv=None):
         with client.Client.from_token_file(address, token_file) as c:
             ready = _wait_for_models(c, args.category)
             loaded = time.monotonic() - started
-            params = {"category": args.category, "candidates": 1, "formats": ["stl", "step"]}
+            params = {"category": args.category, "candidates": args.candidates, "keep": 1, "formats": ["stl", "step"]}
             first_answer, _ = _timed(c, dict(params, image=os.path.abspath(args.images[0])))
             per_image, stages, failures = {}, {}, []
             for image in args.images:
@@ -79,7 +93,7 @@ def main(argv=None):
                                    "per_image": per_image, "runs_per_image": args.runs,
                                    "stage_medians": {k: round(statistics.median(v), 4) for k, v in stages.items()},
                                    "failed_runs": failures},
-                "memory_mb": {"rss": rss_mb(process.pid), "peak_rss": rss_mb(process.pid, "VmHWM")},
+                "memory_mb": memory_mb(process.pid),
                 "cpus": os.cpu_count(),
             }
     finally:

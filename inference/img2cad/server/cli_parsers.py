@@ -9,6 +9,14 @@ from freecad_img2cad import program
 from . import service
 
 CATEGORIES = ("auto",) + program.CATEGORIES
+# One sample per photo. Each more costs about two thirds of stage 2's time again, and on 30
+# val chairs the most typical of 4 samples was no closer (Chamfer 0.294 vs 0.285 for one
+# sample) at 3.2 times the time; a photo whose sample does not build gets a new draw
+# (pipeline.RESAMPLES), so one sample loses no photos either.
+DEFAULT_CANDIDATES = 1
+# The models' tensors are small: a second thread gains little on an idle machine and costs
+# several times its share when the cores are busy (measured: 0.8 s vs 6 s per chair sample).
+DEFAULT_THREADS = 1
 
 
 def add_parsers(sub):
@@ -23,6 +31,8 @@ def add_parsers(sub):
     s.add_argument("--structure-model", metavar="PATH", help="stage-1 weights (default: the shipped ones)")
     s.add_argument("--assembler-model", metavar="PATH", help="stage-2 weights (default: the shipped ones)")
     s.add_argument("--lazy", action="store_true", help="load the models on the first request, not at start")
+    s.add_argument("--threads", type=int, default=DEFAULT_THREADS,
+                   help="torch threads for the models (default %(default)s)")
     s.set_defaults(run=_serve)
     for name, run, help_text in (("predict", _predict, "photos -> DIR/<stem>.img2cad.json, .stl, .step"),
                                  ("convert", _convert, "photos -> DIR/<stem>.FCStd, .step, .img2cad.json via FreeCADCmd")):
@@ -30,7 +40,8 @@ def add_parsers(sub):
         p.add_argument("images", nargs="+", metavar="IMAGE")
         p.add_argument("--category", default="auto", choices=CATEGORIES)
         p.add_argument("--out", required=True, metavar="DIR")
-        p.add_argument("--candidates", type=int, default=1, help="programs to sample; the best is written")
+        p.add_argument("--candidates", type=int, default=DEFAULT_CANDIDATES,
+                       help="programs to sample; the most typical one that builds is written (default %(default)s)")
         p.add_argument("--steps", type=int, default=32, help="stage-2 sampling steps")
         p.add_argument("--no-guidance", action="store_true", help="turn symmetry guidance off")
         p.add_argument("--seed", type=int, default=0)

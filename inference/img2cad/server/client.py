@@ -39,8 +39,8 @@ def stop_started(connection, process):
 
 def predict_to_files(connection, image, options, out, formats=("stl", "step"), progress=None):
     """Predict `image` and write its best candidate's program and `formats` (stl, step,
-    overlay) into `out`; returns (reply, {kind: path})."""
-    params = dict(options, image=os.path.abspath(image), name=image, formats=list(formats))
+    overlay) into `out`; returns (reply, {kind: path}). Only the best candidate is built."""
+    params = dict(options, image=os.path.abspath(image), name=image, formats=list(formats), keep=1)
     reply = connection.call("predict", params, progress=progress)
     best = reply["candidates"][0]
     contents = {"json": program.dumps(program.from_dict(best["program"])).encode("utf-8")}

@@ -10,6 +10,7 @@ convert: photos -> DIR/<stem>.FCStd, .step, .img2cad.json and .overlay.png (the 
 """
 
 import csv
+import functools
 import io
 import json
 import os
@@ -35,6 +36,9 @@ def serve(args):
     except ValueError as e:
         print("error: %s" % e, file=sys.stderr)
         return 2
+    if args.threads < 1:
+        print("error: --threads must be at least 1", file=sys.stderr)
+        return 2
     models = pipeline.Models(pipeline.predictor_loader(args.structure_model),
                              pipeline.assembler_loader(args.assembler_model))
     kernel = kernel_worker.KernelWorker()
@@ -49,6 +53,7 @@ def serve(args):
         print(json.dumps({"address": address, "token_file": token_file}), flush=True)
         for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
             signal.signal(sig, lambda *_: server.shutdown())
+        server.run_on_worker(functools.partial(_use_threads, args.threads))  # where the models will run
         if not args.lazy:
             server.run_on_worker(work.warm_up)
         print("img2cad server listening on %s (pid %d)" % (address, os.getpid()), file=sys.stderr, flush=True)
@@ -67,6 +72,12 @@ def serve(args):
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(0)
+
+
+def _use_threads(count):
+    import torch
+
+    torch.set_num_threads(count)
 
 
 def _remove(path):
@@ -89,6 +100,8 @@ def _options(args):
 
 def _progress(image):
     def show(params):
+        if "step" in params:
+            return  # one line per sampling step is too many for a terminal; the stage's summary follows
         print("  %s: %s %3.0f%% %s" % (image, params.get("stage", ""), 100 * params.get("fraction", 0),
                                          params.get("message", "")), file=sys.stderr, flush=True)
     return show

@@ -6,12 +6,15 @@ this child imports CadQuery once and serves builds one after another. When a bui
 its time limit or its request is cancelled, the child is killed and a new one started.
 """
 
+import collections
 import io
 import os
+import queue
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from multiprocessing.connection import Connection
 
@@ -23,8 +26,17 @@ POLL_S = 0.05
 
 
 class KernelWorker:
+    """The parent's side. Builds can be queued (`submit`) while the caller goes on, e.g.
+    sampling the next candidate, and their replies `collect`ed in the same order; the child
+    builds them one after another."""
+
     def __init__(self):
         self._process = self._to_child = self._from_child = None
+        self._pending = collections.deque()  # requests sent to the child and not yet answered
+
+    @property
+    def pending(self):
+        return len(self._pending)
 
     def start(self):
         """Start the child now (it imports CadQuery while the caller goes on)."""
@@ -38,28 +50,51 @@ class KernelWorker:
             self._process.stdout.close()
 
     def build(self, request, deadline, check):
-        """Run one build request (see `build_outputs`); `check()` is called while waiting and
-        raises to cancel. Raises RpcError(BAD_INPUT) for a program that cannot be built."""
+        """Run one build request (see `build_outputs`) and return its outputs; `check()` is
+        called while waiting and raises to cancel. Raises RpcError(BAD_INPUT) for a program
+        that cannot be built."""
+        self.submit(request)
+        return self.collect(deadline, check)
+
+    def submit(self, request):
+        """Queue one build request in the child."""
         self.start()
+        self._to_child.send(request)
+        self._pending.append(request)
+
+    def collect(self, deadline, check):
+        """The outputs of the oldest submitted build, as `build` returns them. When the child
+        crashes on it, the builds queued behind it go to a fresh child; when the wait ends any
+        other way (cancel, time limit) the child is killed and the queue dropped."""
+        request = self._pending[0]
+        name = request.get("stem", "the program")
         try:
-            self._to_child.send(request)
             while not self._from_child.poll(POLL_S):
                 if self._process.poll() is not None:
-                    raise RpcError(BAD_INPUT, "the CAD kernel crashed (exit code %s) building %s"
-                                   % (self._process.returncode, request.get("stem", "the program")))
+                    raise EOFError()
                 if time.monotonic() > deadline:
                     raise RpcError(TIME_LIMIT, "the CAD build did not finish in time and was stopped")
                 check()
             status, payload = self._from_child.recv()
         except (EOFError, OSError):
-            self.stop()
-            raise RpcError(BAD_INPUT, "the CAD kernel crashed building %s" % request.get("stem", "the program")) from None
+            code = self._process.poll()
+            self._pending.popleft()
+            self._restart()
+            raise RpcError(BAD_INPUT, "the CAD kernel crashed%s building %s"
+                           % ("" if code is None else " (exit code %s)" % code, name)) from None
         except BaseException:
             self.stop()  # the child may still be busy with this build: start afresh next time
             raise
+        self._pending.popleft()
         if status != "ok":
             raise RpcError(BAD_INPUT, payload)
         return payload
+
+    def _restart(self):
+        queued = list(self._pending)
+        self.stop()
+        for request in queued:
+            self.submit(request)
 
     def stop(self):
         if self._process is not None:
@@ -69,20 +104,24 @@ class KernelWorker:
             self._to_child.close()
             self._from_child.close()
         self._process = self._to_child = self._from_child = None
+        self._pending.clear()
 
 
 def _serve():
     """The child: requests on stdin, replies on the original stdout; anything the libraries
-    print goes to stderr instead, so it cannot corrupt a reply."""
+    print goes to stderr instead, so it cannot corrupt a reply. A thread reads the requests
+    as they come, so a parent queueing a large request never waits on a child that is itself
+    waiting to send a large reply."""
     requests = Connection(os.dup(0), writable=False)
     replies = Connection(os.dup(1), readable=False)
     os.dup2(2, 1)
     from .. import kernel, meshes, render  # noqa: F401  (imported now, so the first build is warm)
     from . import overlay  # noqa: F401
+    queued = queue.Queue()
+    threading.Thread(target=_read_requests, args=(requests, queued), daemon=True).start()
     while True:
-        try:
-            request = requests.recv()
-        except EOFError:
+        request = queued.get()
+        if request is None:
             return
         try:
             replies.send(("ok", build_outputs(request)))
@@ -92,10 +131,19 @@ def _serve():
             replies.send(("error", "%s: %s" % (type(e).__name__, e)))
 
 
+def _read_requests(requests, queued):
+    try:
+        while True:
+            queued.put(requests.recv())
+    except (EOFError, OSError):
+        queued.put(None)
+
+
 def build_outputs(request):
     """Build request["program"] (a program dict) and return its summary plus the requested
     file contents: "stl" (bytes), "step" (text), "thumbnail" (PNG bytes), "overlay" (PNG bytes
-    of the model drawn over request["photo"], an RGB array, where request["mask"] is set)."""
+    of the model drawn over request["photo"], an RGB array, from the camera estimated from
+    request["mask"], described in "camera")."""
     from .. import kernel, meshes, render
     from . import overlay
 
@@ -117,9 +165,11 @@ def build_outputs(request):
     if "thumbnail" in formats:
         outputs["thumbnail"] = _png(render.render_image(part_mesh, tuple(request.get("thumbnail_size", (256, 192)))))
     if "overlay" in formats and request.get("photo") is not None:
-        photo = request["photo"]
-        drawn = render.render_image(part_mesh, (photo.shape[1], photo.shape[0]))
-        outputs["overlay"] = _png(overlay.blend(photo, request["mask"], drawn))
+        picture, view = overlay.picture(request["photo"], request["mask"], part_mesh)
+        outputs["overlay"] = _png(picture)
+        if view is not None:
+            outputs["camera"] = {"azimuth_deg": view.azimuth, "elevation_deg": view.elevation, "fov_deg": view.fov,
+                                 "mask_iou": round(view.iou, 4)}
     return outputs
 
 

@@ -1,52 +1,62 @@
 """The input photo beside the predicted model drawn over it, so the user can judge the fit.
 
-The model is rendered from the frontal three-quarter camera the models were trained on
-(img2cad.render); that picture is scaled and shifted so the model's silhouette box matches
-the photo's object mask box, then blended over the photo with the mask outline on top.
+The camera is estimated from the photo's object mask (camera.py), the model is drawn from it
+by a small software rasteriser (front faces, far to near, flat shading in the part colours)
+fitted onto the mask, then blended over the photo with the mask outline on top. The same
+projection scores the camera and draws the picture, so what the search fitted is what the
+user sees.
 """
 
 import cv2
 import numpy as np
 
-WHITE_LEVEL = 245  # rendered pixels brighter than this on every channel are background
+from freecad_img2cad.palette import label_colour
+
+from . import camera
+
 OPACITY = 0.6
 OUTLINE_RGB = (255, 40, 40)
+AMBIENT = 0.45  # share of a part's colour that faces turned away from the light keep
+SUBPIXEL_BITS = 4
 
 
-def silhouette(drawn):
-    return np.any(drawn < WHITE_LEVEL, axis=2)
-
-
-def box(mask):
-    """(x0, y0, x1, y1) of the True pixels, or None."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
-        return None
-    return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
-
-
-def fit(drawn_box, photo_box):
-    """2x3 affine map (uniform scale + shift) putting `drawn_box` onto `photo_box`."""
-    scale = min((photo_box[2] - photo_box[0]) / max(drawn_box[2] - drawn_box[0], 1.0),
-                (photo_box[3] - photo_box[1]) / max(drawn_box[3] - drawn_box[1], 1.0))
-    cx, cy = (drawn_box[0] + drawn_box[2]) / 2, (drawn_box[1] + drawn_box[3]) / 2
-    px, py = (photo_box[0] + photo_box[2]) / 2, (photo_box[1] + photo_box[3]) / 2
-    return np.array([[scale, 0.0, px - scale * cx], [0.0, scale, py - scale * cy]])
-
-
-def blend(photo, mask, drawn):
-    """(H, 2W, 3) uint8: `photo`, and beside it `drawn` (same size, model on white) fitted onto
-    `mask` and blended over the photo. With an empty mask or drawing the model keeps its place."""
-    height, width = photo.shape[:2]
-    model = silhouette(drawn)
-    model_box, photo_box = box(model), box(mask)
-    if model_box is not None and photo_box is not None:
-        matrix = fit(model_box, photo_box)
-        drawn = cv2.warpAffine(drawn, matrix, (width, height), flags=cv2.INTER_LINEAR, borderValue=(255, 255, 255))
-        model = cv2.warpAffine(model.astype(np.uint8), matrix, (width, height), flags=cv2.INTER_NEAREST) > 0
-    out = photo.astype(np.float32).copy()
-    out[model] = (1 - OPACITY) * out[model] + OPACITY * drawn[model].astype(np.float32)
+def picture(photo, mask, part_mesh):
+    """((H, 2W, 3) uint8: `photo` and beside it the model drawn over it, camera.View or None).
+    With an empty mask the photo is shown twice with nothing drawn."""
+    view = camera.estimate(part_mesh.mesh, mask)
+    out = photo.astype(np.float32)
+    if view is not None:
+        drawn, covered = draw(part_mesh, view, photo.shape[:2])
+        out[covered] = (1 - OPACITY) * out[covered] + OPACITY * drawn[covered]
     out = out.round().astype(np.uint8)
+    height, width = photo.shape[:2]
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(out, contours, -1, OUTLINE_RGB, max(1, round(min(height, width) / 300)))
-    return np.hstack([photo, out])
+    return np.hstack([photo, out]), view
+
+
+def draw(part_mesh, view, shape):
+    """(picture (H, W, 3) float32 on white, covered (H, W) bool) of the model seen from `view`."""
+    mesh = part_mesh.mesh
+    vertices = np.asarray(mesh.vertices, float)
+    pixels, depth = camera.project(view.camera, vertices)
+    pixels = camera.mapped(view.fit, pixels)
+    faces = np.asarray(mesh.faces)
+    normals = np.asarray(mesh.face_normals, float)
+    eye = np.asarray(view.camera["position"], float)
+    centroids = vertices[faces].mean(axis=1)
+    to_eye = eye - centroids
+    front = ((normals * to_eye).sum(axis=1) > 0) & (depth[faces] > 0).all(axis=1)
+    light = to_eye / np.linalg.norm(to_eye, axis=1, keepdims=True) + (0.0, 0.0, 0.5)
+    light /= np.linalg.norm(light, axis=1, keepdims=True)
+    shade = AMBIENT + (1 - AMBIENT) * np.clip((normals * light).sum(axis=1), 0.0, 1.0)
+    palette = np.array([label_colour(label) for label in part_mesh.part_labels]) * 255.0
+    colours = palette[part_mesh.part_ids] * shade[:, None]
+    order = np.flatnonzero(front)
+    order = order[np.argsort(-depth[faces[order]].mean(axis=1))]  # far to near: near faces paint over
+    corners = np.round(pixels[faces] * (1 << SUBPIXEL_BITS)).astype(np.int32)
+    canvas = np.zeros(shape + (4,), np.float32)  # RGB and, in the 4th channel, 1 where drawn
+    canvas[..., :3] = 255.0
+    for k in order:
+        cv2.fillConvexPoly(canvas, corners[k], colours[k].tolist() + [1.0], cv2.LINE_8, SUBPIXEL_BITS)
+    return canvas[..., :3], canvas[..., 3] > 0

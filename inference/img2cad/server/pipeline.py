@@ -2,12 +2,20 @@
 stage 2 (programs) -> known-dimension scale -> CAD build in the kernel child -> candidates
 with their program, mesh (STL), STEP, thumbnail and the model drawn over the photo.
 
+Each candidate is built exactly once, in the guarded kernel child, and its files come from
+that build; the child builds one structure's candidates while stage 2 samples the next
+structure's. `keep` stops building once that many candidates are built (a client that writes
+only the best one asks for 1 and pays for one build). A draw of which not one sample builds
+is drawn again with new seeds (RESAMPLES). Stage 2 checks for a cancel or the time limit
+after every sampling step.
+
 The models are loaded once, on first use or at start-up (`warm_up`), and kept. Binary
 outputs travel as base64 strings, the STEP file as text.
 """
 
 import base64
 import binascii
+import collections
 import functools
 import threading
 import time
@@ -21,6 +29,10 @@ CATEGORIES = ("auto",) + program.CATEGORIES
 BUILD_FORMATS = ("stl", "step", "thumbnail")
 PREDICT_FORMATS = BUILD_FORMATS + ("overlay",)
 MAX_CANDIDATES = 8
+# When not one sample of a request builds (about 1 request in 15 with one sample on the val
+# chairs), stage 2 draws again with new seeds, at most this many times, before giving up.
+RESAMPLES = 2
+RESAMPLE_SEED_STRIDE = 1000  # seeds of draw k: seed + structure number + k * stride
 BINARY = ("stl", "thumbnail", "overlay")
 
 
@@ -109,15 +121,9 @@ class Pipeline:
         formats = _formats(params, BUILD_FORMATS, ["stl", "step"])
         stem = param(params, "stem", str, default="model")
         job.progress("build", 0.1, "building %d parts" % len(prog.parts))
-        outputs = self._build(prog, formats, stem, job)
+        outputs = _encoded(self.kernel.build(_build_request(prog, formats, stem), job.deadline, job.check))
         job.progress("build", 1.0, "built")
         return outputs
-
-    def _build(self, prog, formats, stem, job, photo=None):
-        request = {"program": program.to_dict(prog), "formats": formats, "stem": stem}
-        if photo is not None:
-            request["photo"], request["mask"] = photo.image, photo.mask
-        return _encoded(self.kernel.build(request, job.deadline, job.check))
 
     # ---------------------------------------------------------------- predict
 
@@ -134,62 +140,141 @@ class Pipeline:
         timings["preprocess"] = _since(started)
         job.progress("preprocess", 0.08, "object found" if prepared.found else "no object stood out: using the whole photo")
 
-        n = options["candidates"]
         mark = time.monotonic()
-        structures = self.models.predictor().predict(prepared.image, category=options["category"], n=n)
+        structures = self.models.predictor().predict(prepared.image, category=options["category"],
+                                                     n=options["candidates"])
         job.check()  # cancelled or out of time while the model ran
         if not structures:
             raise RpcError(BAD_INPUT, "%s: the structure model proposed nothing" % options["name"])
         timings["structure"] = _since(mark)
         job.progress("structure", 0.3, "%d structure(s)" % len(structures))
 
-        mark = time.monotonic()
-        drafts, rejected = [], []
-        shares = _shares(n, len(structures))
-        for number, (chosen, count) in enumerate(zip(structures, shares)):
-            category = chosen.structure.category or options["category"]
-            assembler = self.models.assembler(category)
-            programs = assembler.sample(prepared.image, chosen.structure, n=count, steps=options["steps"],
-                                        guidance=options["guidance"], seed=options["seed"] + number)
-            drafts.extend((chosen, prog) for prog in programs)
-            rejected.extend({"structure": number, "error": e} for e in getattr(assembler, "last_report", {}).get("dropped", ()))
-            job.progress("assemble", 0.3 + 0.4 * (number + 1) / len(shares),
-                         "%d program(s) for structure %d of %d" % (len(programs), number + 1, len(shares)))
-        timings["assemble"] = _since(mark)
-
-        mark = time.monotonic()
-        candidates = []
-        for index, (chosen, prog) in enumerate(drafts):
-            try:
-                prog, factor = self._scaled(prog, options["known_dimension"])
-                outputs = self._build(prog, options["formats"], options["stem"], job,
-                                      prepared if "overlay" in options["formats"] else None)
-            except RpcError as e:
-                if e.code != BAD_INPUT:
-                    raise  # cancelled or out of time: the whole request stops
-                rejected.append({"index": index, "error": e.message})
-                continue
-            finally:
-                job.progress("build", 0.7 + 0.3 * (index + 1) / len(drafts),
-                             "built candidate %d of %d" % (index + 1, len(drafts)))
-            candidates.append(dict(outputs, index=index, program=program.to_dict(prog), score=chosen.score,
-                                   source=chosen.source, scale=factor))
-        timings["build"] = _since(mark)
+        structures.sort(key=lambda s: -s.score)  # stable; the candidates come in this order
+        candidates, rejected, spent = [], [], {"assemble": 0.0, "build": 0.0}
+        for attempt in range(1 + RESAMPLES):  # a new draw when not one candidate built
+            candidates = self._draw(prepared, structures, options, job, attempt, rejected, spent)
+            if candidates:
+                break
+        timings.update((stage, round(seconds, 4)) for stage, seconds in spent.items())
         if not candidates:
             raise RpcError(BAD_INPUT, "%s: no candidate could be built (%s)" % (
                 options["name"], "; ".join(r["error"] for r in rejected)))
-        candidates.sort(key=lambda c: -c["score"])
         timings["total"] = _since(started)
         return {"image": options["name"], "candidates": candidates, "rejected": rejected, "seconds": timings,
                 "object_found": prepared.found, "crop_box": list(prepared.box)}
 
-    def _scaled(self, prog, known):
-        if known is None:
-            return prog, 1.0
+    def _draw(self, prepared, structures, options, job, attempt, rejected, spent):
+        """The built candidates of one draw: stage 2's samples of each ranked structure, most
+        typical first, built in the kernel child while stage 2 samples the next structure.
+        Samples that do not validate or build go to `rejected`; `spent` adds up the seconds
+        of sampling ("assemble") and of waiting for builds after it ("build")."""
+        builds = _Builds(self.kernel, options, prepared, job, attempt, rejected)
+        shares = _shares(options["candidates"], len(structures))
         try:
-            return dimensions.apply(prog, known)
-        except (dimensions.DimensionError, program.ProgramError) as e:
-            raise RpcError(BAD_INPUT, str(e)) from None
+            for number, (chosen, count) in enumerate(zip(structures, shares)):
+                mark = time.monotonic()
+                category = chosen.structure.category or options["category"]
+                assembler = self.models.assembler(category)
+                # build=False: each candidate is built once, in the guarded kernel child
+                programs = assembler.sample(prepared.image, chosen.structure, n=count, steps=options["steps"],
+                                            guidance=options["guidance"],
+                                            seed=options["seed"] + number + RESAMPLE_SEED_STRIDE * attempt,
+                                            on_step=_sampling_progress(job, number, len(shares)), build=False)
+                spent["assemble"] += time.monotonic() - mark
+                rejected.extend({"structure": number, "attempt": attempt, "error": e}
+                                for e in getattr(assembler, "last_report", {}).get("dropped", ()))
+                job.progress("assemble", 0.3 + 0.4 * (number + 1) / len(shares),
+                             "%d program(s) for structure %d of %d%s" % (
+                                 len(programs), number + 1, len(shares), " (new draw %d)" % attempt if attempt else ""))
+                builds.add(chosen, programs)
+            mark = time.monotonic()
+            candidates = builds.finish()
+            spent["build"] += time.monotonic() - mark
+            return candidates
+        except BaseException:
+            if self.kernel.pending:  # stopped while builds were queued: they must not answer the next request
+                self.kernel.stop()
+                self.kernel.start()
+            raise
+
+
+
+def _build_request(prog, formats, stem, prepared=None):
+    """What the kernel child gets: the program, the files wanted and, for the overlay, the photo."""
+    request = {"program": program.to_dict(prog), "formats": formats, "stem": stem}
+    if "overlay" in formats:
+        request["photo"], request["mask"] = prepared.image, prepared.mask
+    return request
+
+
+def _scaled(prog, known):
+    if known is None:
+        return prog, 1.0
+    try:
+        return dimensions.apply(prog, known)
+    except (dimensions.DimensionError, program.ProgramError) as e:
+        raise RpcError(BAD_INPUT, str(e)) from None
+
+
+class _Builds:
+    """The builds of one draw in the kernel child: drafts go in in order, at most `keep` are
+    built or building at a time, and each one that fails lets the next draft in."""
+
+    def __init__(self, kernel, options, prepared, job, attempt, rejected):
+        self.kernel, self.options, self.prepared, self.job = kernel, options, prepared, job
+        self.attempt, self.rejected = attempt, rejected
+        self.waiting, self.building, self.built = collections.deque(), collections.deque(), []
+        self.count = 0
+
+    def add(self, chosen, programs):
+        for prog in programs:
+            self.waiting.append((self.count, chosen, prog))
+            self.count += 1
+        self._fill()
+
+    def _fill(self):
+        while self.waiting and len(self.built) + len(self.building) < self.options["keep"]:
+            index, chosen, prog = self.waiting.popleft()
+            try:
+                prog, factor = _scaled(prog, self.options["known_dimension"])
+            except RpcError as e:
+                self._reject(index, e)
+                continue
+            self.kernel.submit(_build_request(prog, self.options["formats"], self.options["stem"], self.prepared))
+            self.building.append((index, chosen, prog, factor))
+
+    def finish(self):
+        """The built candidates, in draft order."""
+        while self.building:
+            index, chosen, prog, factor = self.building.popleft()
+            try:
+                outputs = _encoded(self.kernel.collect(self.job.deadline, self.job.check))
+            except RpcError as e:
+                if e.code != BAD_INPUT:
+                    raise  # cancelled or out of time: the whole request stops
+                self._reject(index, e)
+            else:
+                self.built.append(dict(outputs, index=index, program=program.to_dict(prog), score=chosen.score,
+                                       source=chosen.source, scale=factor))
+                wanted = min(self.options["keep"], self.count)
+                self.job.progress("build", 0.7 + 0.3 * len(self.built) / wanted,
+                                  "built candidate %d of %d" % (len(self.built), wanted))
+            self._fill()
+        return self.built
+
+    def _reject(self, index, error):
+        self.rejected.append({"index": index, "attempt": self.attempt, "error": error.message})
+
+
+def _sampling_progress(job, number, structures):
+    """on_step for stage 2: a progress notification per sampling step (with "step" and
+    "steps"), and the checkpoint where a cancel or the time limit stops the request mid-sampling."""
+    def on_step(i, steps):
+        job.notify({"stage": "assemble", "fraction": round(0.3 + 0.4 * (number + (i + 1) / steps) / structures, 4),
+                    "message": "structure %d of %d: step %d of %d" % (number + 1, structures, i + 1, steps),
+                    "step": i + 1, "steps": steps})
+        job.check()
+    return on_step
 
 
 def _shares(n, available):
@@ -223,6 +308,7 @@ def predict_options(params):
         "source": source, "name": name, "stem": program.stem(name),
         "category": param(params, "category", str, default="auto", choices=CATEGORIES),
         "candidates": param(params, "candidates", int, default=1, low=1, high=MAX_CANDIDATES),
+        "keep": param(params, "keep", int, default=MAX_CANDIDATES, low=1, high=MAX_CANDIDATES),
         "steps": param(params, "steps", int, default=32, low=1, high=1000),
         "guidance": param(params, "guidance", bool, default=True),
         "seed": param(params, "seed", int, default=0, low=0, high=2 ** 31 - 1),

@@ -4,10 +4,14 @@
     programs = assembler.sample(image, structure, n=4)
 
 Each returned program is in the object frame (z-up, mm, floor at z = 0, footprint centred),
-validated and built by the kernel; samples that fail either are dropped and counted in the
-log, never returned; profiles whose sampled loops cross themselves or run clockwise are
-repaired first (see repair.py; counted in `last_report`). `metadata["uncertainty"]` maps attribute paths to their standard
-deviation over the n samples; `metadata["models"]["assembler"]` names the weights.
+validated and (unless the caller builds it itself) built by the kernel; samples that fail
+either are dropped and counted in the log, never returned; profiles whose sampled loops cross
+themselves or run clockwise are repaired first (see repair.py; counted in `last_report`).
+The programs come most typical first (minimum Bayes risk: the smallest mean distance to the
+other valid samples in standardised attribute space), so one program the caller keeps is the
+consensus of the n samples rather than the luck of one draw. `metadata["uncertainty"]` maps
+attribute paths to their standard deviation over the valid samples;
+`metadata["models"]["assembler"]` names the weights.
 """
 
 import logging
@@ -16,7 +20,6 @@ import numpy as np
 
 from freecad_img2cad import program
 
-from .. import kernel
 from . import encoding, examples, flow, repair, weights
 from . import guidance as symmetry
 
@@ -33,8 +36,13 @@ class Assembler:
         self.size = model.image.size
         self.last_report = {}  # what the last sample() call did: samples drawn, dropped and why, guidance
 
-    def sample(self, image, structure, n=1, steps=32, guidance=True, seed=0):
-        """Up to n valid programs (fewer when samples fail to validate or build)."""
+    def sample(self, image, structure, n=1, steps=32, guidance=True, seed=0, on_step=None, build=True):
+        """Up to n valid programs, most typical first (fewer when samples fail to validate or build).
+
+        `on_step(i, steps)` is called after each sampling step; an exception it raises stops
+        the sampling and propagates (how a server cancels). `build=False` only validates: for
+        callers that build the programs anyway, in a child process guarded against OCCT
+        hangs, instead of a second, unguarded build here."""
         if structure.category not in (None, self.category):
             raise ValueError("the structure is a %s, these weights are for %s" % (structure.category, self.category))
         if n < 1 or steps < 1:
@@ -45,12 +53,13 @@ class Assembler:
         guide = None
         if guidance and structure.symmetry != "none":
             guide = symmetry.Guide(structure, template, self.standardiser, seed=seed)
-        x = flow.sample(self.model, batch, steps=steps, shift=self.shift, seed=seed, guide=guide)
-        values = [self.standardiser.inverse(template, x[k].numpy()) for k in range(n)]
+        x = flow.sample(self.model, batch, steps=steps, shift=self.shift, seed=seed, guide=guide, on_step=on_step)
+        standardised = [x[k].numpy() for k in range(n)]
+        values = [self.standardiser.inverse(template, z) for z in standardised]
         programs, dropped, repaired = [], [], 0
         for k, v in enumerate(values):
             try:
-                prog, fixed = self._program(structure, v)
+                prog, fixed = self._program(structure, v, build)
                 programs.append((k, prog))
                 repaired += fixed
             except (program.ProgramError, ValueError) as e:  # KernelError is a ProgramError
@@ -61,20 +70,38 @@ class Assembler:
                             "guided_steps": guide.calls if guide else 0}
         if not programs:
             return []
-        spread = _uncertainty(structure, [values[k] for k, _ in programs])
-        out = []
-        for _k, prog in programs:
-            meta = {"models": {"assembler": self.meta["id"]}, "uncertainty": spread}
-            out.append(program.Program(prog.category, prog.parts, prog.symmetry, meta))
-        return out
+        kept = [k for k, _ in programs]
+        order = typical_first([standardised[k] for k in kept], template.mask)
+        spread = _uncertainty(structure, [values[k] for k in kept])
+        meta = {"models": {"assembler": self.meta["id"]}, "uncertainty": spread}
+        return [program.Program(prog.category, prog.parts, prog.symmetry, meta)
+                for prog in (programs[i][1] for i in order)]
 
-    def _program(self, structure, values):
+    def _program(self, structure, values, build):
+        """The sample's program, repaired, checked and moved to the object frame (the box of
+        its solid material: floor at z = 0, footprint centred)."""
         prog = encoding.decode(structure, values, self.category, symmetry.symmetry_of(structure, values))
         prog, fixed = repair.repair(prog)
-        built = kernel.build(prog)
-        box = built.solid.BoundingBox()
-        centre = ((box.xmin + box.xmax) / 2.0, (box.ymin + box.ymax) / 2.0, box.zmin)
-        return program.transformed(prog, translation=tuple(-c for c in centre)), fixed
+        program.validate(prog)
+        lo, hi = program.bounding_box(prog)
+        prog = program.transformed(prog, translation=(-(lo[0] + hi[0]) / 2.0, -(lo[1] + hi[1]) / 2.0, -lo[2]))
+        if build:
+            from .. import kernel  # here, not at the top: a server that builds elsewhere never loads CadQuery
+
+            kernel.build(prog)
+        return prog, fixed
+
+
+def typical_first(samples, mask):
+    """Indices of `samples` (standardised [P, R, A] arrays) by ascending mean distance to the
+    others over the predicted entries `mask`: the minimum-Bayes-risk order. Ties (and a single
+    sample) keep the sampling order."""
+    flat = np.stack([s[mask] for s in samples]).astype(np.float64)
+    if len(flat) < 2:
+        return list(range(len(flat)))
+    distance = np.sqrt(((flat[:, None, :] - flat[None, :, :]) ** 2).sum(-1))
+    risk = distance.sum(1) / (len(flat) - 1)
+    return sorted(range(len(flat)), key=lambda i: (risk[i], i))
 
 
 def _uncertainty(structure, values):
