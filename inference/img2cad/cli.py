@@ -113,8 +113,13 @@ def parser():
     tv.set_defaults(run=stage1_commands.finetune)
     stage2_commands.add_train_parser(train_sub)
 
-    ev = sub.add_parser("evaluate", help="benchmark the models on a generated dataset's test split")
-    evaluate_sub = ev.add_subparsers(dest="model", required=True)
+    from .benchmark import commands as benchmark_commands
+
+    ev = sub.add_parser("evaluate", help="the benchmark: every method, baseline and ablation on a dataset's test "
+                                         "split, written to docs/results/ (subcommands: one stage alone)")
+    benchmark_commands.add_arguments(ev)
+    ev.set_defaults(run=benchmark_commands.main)
+    evaluate_sub = ev.add_subparsers(dest="model", required=False, metavar="{structure,assembler}")
     stage1_commands.add_evaluate_parser(evaluate_sub)
     stage2_commands.add_evaluate_parser(evaluate_sub)
 

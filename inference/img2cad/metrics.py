@@ -77,26 +77,15 @@ def sym_chamfer(mesh, origin=(0.0, 0.0, 0.0), normal=(1.0, 0.0, 0.0), seed=0):
 
 def connected_components(mesh, threshold=SCC_THRESHOLD):
     """#SCC: pieces of the mesh when vertices closer than `threshold` (unit-radius frame) join."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as graph_components
+
     verts = unit_radius(np.asarray(mesh.vertices, dtype=np.float64))
-    parent = np.arange(len(verts))
-
-    def find(i):
-        while parent[i] != i:
-            parent[i] = parent[parent[i]]
-            i = parent[i]
-        return i
-
-    def union(i, j):
-        ri, rj = find(i), find(j)
-        if ri != rj:
-            parent[ri] = rj
-
-    for f in np.asarray(mesh.faces):
-        union(f[0], f[1])
-        union(f[1], f[2])
-    for i, j in cKDTree(verts).query_pairs(threshold):
-        union(i, j)
-    return len({find(i) for i in range(len(verts))})
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    near = cKDTree(verts).query_pairs(threshold, output_type="ndarray").reshape(-1, 2)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], near])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(verts),) * 2)
+    return int(graph_components(graph, directed=False)[0])
 
 
 def segmentation_scores(ref_points, ref_labels, pred_points, pred_labels, n_labels):

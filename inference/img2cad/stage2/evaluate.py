@@ -1,11 +1,10 @@
 """Stage 2 benchmark with ground-truth structure: CD (paper convention, against the ground-truth
 mesh), OCC (share of objects with a valid solid), #SCC and SymChamfer, plus sampling time.
 
-Every object gets `samples` draws; the first that validates and builds is scored (the
-sampler never sees the ground truth beyond the structure). CD, #SCC and SymChamfer are
-means over the objects that produced a solid, so they are always reported with OCC.
-SymChamfer mirrors across the vertical plane x = centre of the object's box (left-right,
-the paper's X-axis convention), the same plane for every method.
+Every object gets `samples` draws; the first returned program is scored (the sampler never
+sees the ground truth beyond the structure). CD, #SCC and SymChamfer are means over the
+objects that produced a solid, so they are always reported with OCC; the scores are the
+benchmark's (benchmark/scoring.py), so they match `img2cad evaluate`'s img2cad-gt row.
 """
 
 import json
@@ -16,14 +15,9 @@ import numpy as np
 
 from freecad_img2cad import files, structure
 
-from .. import kernel, meshes, metrics
+from ..benchmark import scoring
 from . import examples
 from .assembler import load_assembler
-
-
-def sym_chamfer_lr(mesh):
-    lo, hi = mesh.bounds
-    return metrics.sym_chamfer(mesh, origin=((lo[0] + hi[0]) / 2.0, 0.0, 0.0), normal=(1.0, 0.0, 0.0))
 
 
 def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32, guidance="on", seed=0):
@@ -44,11 +38,9 @@ def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32
         seconds.append(time.perf_counter() - start)
         ref_mesh, _ = r.mesh()
         row = {"id": r.id, "symmetry": struct.symmetry, "ok": bool(progs), "seconds": round(seconds[-1], 3),
-               "gt_sym_chamfer": sym_chamfer_lr(ref_mesh)}
+               "gt_sym_chamfer": scoring.sym_chamfer_lr(ref_mesh)}
         if progs:
-            mesh = meshes.tessellate(kernel.build(progs[0])).mesh
-            row.update(cd=metrics.chamfer_paper(mesh, ref_mesh), scc=metrics.connected_components(mesh),
-                       sym_chamfer=sym_chamfer_lr(mesh))
+            row.update(scoring.shape_scores(scoring.mesh_of(progs[0]).mesh, ref_mesh))
         rows.append(row)
     ok = [r for r in rows if r["ok"]]
     return {

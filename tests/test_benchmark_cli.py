@@ -1,0 +1,107 @@
+"""`img2cad evaluate` end to end on a tiny generated dataset (8 tables, 2 views, 64 px): the report
+files, the baselines, determinism over worker processes, and one-line errors for bad inputs."""
+
+import json
+import os
+
+import pytest
+import torch
+from PIL import Image
+
+from img2cad import cli
+
+torch.set_num_threads(1)
+
+
+def _run(argv):
+    args = cli.parser().parse_args(argv)
+    return args.run(args)
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    root = str(tmp_path_factory.mktemp("benchmark-data") / "table")
+    assert _run(["data", "generate", "--category", "table", "-n", "8", "--out", root, "--seed", "0",
+                 "--views", "2", "--size", "64"]) == 0  # seed 0: 4 train, 2 val, 2 test objects
+    return root
+
+
+@pytest.fixture(scope="module")
+def report(data, tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("results"))
+    assert _run(["evaluate", "--data", data, "--methods", "img2cad,img2cad-gt,flat,retrieval,template,ground-truth",
+                 "--steps", "2",
+                 "--grid", "1", "--out", out]) == 0
+    return out
+
+
+def test_the_report_files_are_written_and_parse(report):
+    assert sorted(os.listdir(report)) == ["README.md", "cd_histograms.png", "grid.jpg", "results.json"]
+    r = json.load(open(os.path.join(report, "results.json")))
+    assert len(r["objects"]) == 2 and r["categories"] == ["table"]
+    assert set(r["summary"]["img2cad"]) == {"frontal", "arbitrary"}
+    for method in ("img2cad", "img2cad-gt", "retrieval", "template"):
+        stats = r["summary"][method]["frontal"]["table"]
+        assert stats["objects"] == 2 and 0.0 <= stats["occ"] <= 1.0
+        assert r["summary"][method]["frontal"]["mean"]["occ"] == stats["occ"]
+    assert r["summary"]["template"]["frontal"]["table"]["occ"] == 1.0
+    floor = r["summary"]["ground-truth"]["frontal"]["table"]  # the ground truth scored against itself
+    assert floor["cd"] < 0.09 and floor["seg_acc"] > 0.9 and floor["scc"] == 1.0
+    assert any(s.startswith("flat: no weights for table") for s in r["skipped"]) or "flat" in r["summary"]
+    assert r["view_consistency"]["table"]["objects"] <= 2
+    assert r["command"].startswith("img2cad evaluate --data ") and r["weights"]["assembler-table"].startswith("assembler-table@")
+    text = open(os.path.join(report, "README.md"), encoding="utf-8").read()
+    for heading in ("## Main results", "## Ablation", "## Structure", "## View robustness", "## Time per object"):
+        assert heading in text
+    main = text.split("## Main results")[1].split("##")[0]
+    assert all("| %s |" % m in main for m in ("retrieval", "template", "img2cad", "img2cad-gt"))
+    with Image.open(os.path.join(report, "grid.jpg")) as grid:
+        assert grid.size[0] == 160 * 6 and grid.size[1] > 160  # input, ground truth, 4 methods; 1 object
+    with Image.open(os.path.join(report, "cd_histograms.png")) as hist:
+        assert hist.size[0] > 0
+
+
+def test_retrieval_finds_the_training_object_itself_and_the_template_is_constant(data, tmp_path):
+    out = str(tmp_path / "r")
+    assert _run(["evaluate", "--data", data, "--split", "train", "--methods", "retrieval,template", "--grid", "0",
+                 "--out", out]) == 0
+    r = json.load(open(os.path.join(out, "results.json")))
+    for obj in r["objects"]:
+        row = obj["rows"]["retrieval"]["frontal"]
+        assert row["structure_exact"] and row["cd"] < 0.09 and row["seg_acc"] > 0.9, obj["id"]
+    assert len({o["rows"]["template"]["frontal"]["parts"] for o in r["objects"]}) == 1  # one program for all
+    assert r["template"]["table"]["training_programs"] == 4
+    assert "grid.jpg" not in os.listdir(out)
+
+
+def test_results_do_not_depend_on_the_number_of_workers(data, tmp_path):
+    rows = []
+    for workers in (1, 2):
+        out = str(tmp_path / str(workers))
+        assert _run(["evaluate", "--data", data, "--methods", "img2cad-gt,retrieval", "--steps", "2", "--views", "1",
+                     "--grid", "0", "--workers", str(workers), "--out", out]) == 0
+        objects = json.load(open(os.path.join(out, "results.json")))["objects"]
+        for o in objects:
+            for views in o["rows"].values():
+                for row in views.values():
+                    row.pop("seconds")
+        rows.append(objects)
+    assert rows[0] == rows[1]
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--data", "{tmp}/none"], "no such dataset folder"),
+    (["--data", "{data}", "--categories", "sofa"], "unknown category sofa"),
+    (["--data", "{data}", "--categories", "chair"], "no test objects of category chair"),
+    (["--data", "{data}", "--methods", "img2cad,magic"], "unknown method magic"),
+    (["--data", "{data}", "--config", "{tmp}/none.json"], "none.json: cannot read"),
+    (["--data", "{data}", "--train-data", "{tmp}/none"], "no such dataset folder"),
+])
+def test_bad_inputs_are_one_line_errors_and_write_nothing(data, tmp_path, capsys, argv, message):
+    out = str(tmp_path / "out")
+    argv = [a.format(tmp=tmp_path, data=data) for a in argv]
+    extra = ["--out", out] + ([] if "--methods" in argv else ["--methods", "template"])
+    assert _run(["evaluate"] + argv + extra) == 1
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and err.startswith("error: ")
+    assert not os.path.exists(out)
