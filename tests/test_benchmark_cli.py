@@ -8,22 +8,16 @@ import pytest
 import torch
 from PIL import Image
 
-from img2cad import cli
+from cli_runner import generate_dataset
+from cli_runner import run_cli as _run
 
 torch.set_num_threads(1)
 
 
-def _run(argv):
-    args = cli.parser().parse_args(argv)
-    return args.run(args)
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = str(tmp_path_factory.mktemp("benchmark-data") / "table")
-    assert _run(["data", "generate", "--category", "table", "-n", "8", "--out", root, "--seed", "0",
-                 "--views", "2", "--size", "64"]) == 0  # seed 0: 4 train, 2 val, 2 test objects
-    return root
+    # seed 0: 4 train, 2 val, 2 test objects
+    return generate_dataset(str(tmp_path_factory.mktemp("benchmark-data") / "table"), "table", 8, views=2)
 
 
 @pytest.fixture(scope="module")

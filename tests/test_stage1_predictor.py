@@ -6,16 +6,12 @@ import numpy as np
 import pytest
 import torch
 
+from cli_runner import generate_dataset
+from cli_runner import run_cli as run
 from freecad_img2cad import structure
-from img2cad import cli
 from img2cad.stage1 import predictor
 
 TINY = ["--width", "32", "--layers", "1", "--ffn", "32", "--batch", "4", "--size", "32"]
-
-
-def run(argv):
-    args = cli.parser().parse_args(argv)
-    return args.run(args)
 
 
 @pytest.fixture(scope="module")
@@ -23,8 +19,7 @@ def trained(tmp_path_factory):
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("stage1")
     for category in ("chair", "table"):
-        assert run(["data", "generate", "--category", category, "-n", "8", "--out", str(root / "data" / category),
-                    "--seed", "3", "--views", "2", "--size", "64"]) == 0
+        generate_dataset(str(root / "data" / category), category, 8, seed=3, views=2)
     out = root / "run"
     assert run(["train", "structure", "--data", str(root / "data"), "--out", str(out), "--steps", "12",
                 "--eval-every", "12"] + TINY) == 0
@@ -97,14 +92,11 @@ def test_train_refuses_a_folder_without_datasets(tmp_path, capsys):
 
 
 def test_evaluate_reports_every_category_and_view_kind(trained, tmp_path):
-    from img2cad import cli
-
     root, out = trained
     report_file = tmp_path / "report.json"
-    args = cli.parser().parse_args(["evaluate", "structure", "--data", str(root / "data"), "--weights",
-                                         str(out / "structure-builtin.safetensors"), "--split", "train",
-                                         "--threads", "1", "--timing", "2", "--out", str(report_file)])
-    assert args.run(args) == 0
+    assert run(["evaluate", "structure", "--data", str(root / "data"), "--weights",
+                str(out / "structure-builtin.safetensors"), "--split", "train",
+                "--threads", "1", "--timing", "2", "--out", str(report_file)]) == 0
     report = json.loads(report_file.read_text())
     assert set(report["groups"]) == {"chair/frontal", "chair/arbitrary", "table/frontal", "table/arbitrary",
                                      "all/frontal", "all/arbitrary"}

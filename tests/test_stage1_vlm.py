@@ -12,7 +12,7 @@ from transformers import (MllamaConfig, MllamaForConditionalGeneration, PreTrain
                           Qwen2VLForConditionalGeneration)
 
 from freecad_img2cad import structure
-from img2cad import cli
+from cli_runner import generate_dataset, run_cli
 from img2cad.data import dataset
 from img2cad.stage1 import predictor, prompt, vlm
 
@@ -71,9 +71,7 @@ def folders(tmp_path_factory):
     for family in vlm.FAMILIES:
         out[family] = str(root / family)
         tiny_model(out[family], family)
-    args = cli.parser().parse_args(["data", "generate", "--category", "table", "-n", "3", "--out",
-                                    str(root / "data"), "--seed", "4", "--views", "1", "--size", "64"])
-    assert args.run(args) == 0
+    generate_dataset(str(root / "data"), "table", 3, seed=4)
     return out, root
 
 
@@ -113,9 +111,8 @@ def test_the_loss_covers_the_answer_only(folders, family):
 def test_finetune_command_writes_an_adapter_that_lowers_the_loss(folders, capsys):
     (paths, root) = folders
     folder, out = paths["qwen2_vl"], str(root / "adapter")
-    args = cli.parser().parse_args(["train", "vlm", "--model", folder, "--data", str(root / "data"), "--out", out,
-                                    "--steps", "30", "--lr", "2e-2"])
-    assert args.run(args) == 0
+    assert run_cli(["train", "vlm", "--model", folder, "--data", str(root / "data"), "--out", out,
+                    "--steps", "30", "--lr", "2e-2"]) == 0
     adapter = json.load(open(os.path.join(out, "adapter_config.json")))
     assert sorted(adapter["target_modules"]) == ["q_proj", "v_proj"] and adapter["r"] == 16
     rec = dataset.records(str(root / "data"), "train")[0]

@@ -7,22 +7,15 @@ import os
 import pytest
 import torch
 
-from img2cad import cli
+from cli_runner import generate_dataset
+from cli_runner import run_cli as _run
 
 torch.set_num_threads(1)
 
 
-def _run(argv):
-    args = cli.parser().parse_args(argv)
-    return args.run(args)
-
-
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = str(tmp_path_factory.mktemp("stage2-data") / "table")
-    assert _run(["data", "generate", "--category", "table", "-n", "6", "--out", root, "--seed", "0",
-                 "--views", "1", "--size", "64"]) == 0
-    return root
+    return generate_dataset(str(tmp_path_factory.mktemp("stage2-data") / "table"), "table", 6)
 
 
 def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, capsys):
