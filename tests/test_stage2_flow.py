@@ -140,3 +140,26 @@ def test_minilm_label_table_places_related_labels_closer():
     assert table.shape == (3, 384)
     t = torch.nn.functional.normalize(table, dim=-1)
     assert float(t[0] @ t[1]) > float(t[0] @ t[2]) - 0.2 and float(t[0] @ t[0]) > 0.999
+
+
+@pytest.mark.parametrize("variant", ["full", "regression"])
+def test_on_step_is_called_after_every_step_and_its_exception_stops_the_sampling(batch, variant):
+    model = tiny(variant).eval()
+    seen = []
+    flow.sample(model, batch, steps=5, substeps=2, on_step=lambda i, steps: seen.append((i, steps)))
+    assert seen == ([(i, 5) for i in range(5)] if variant == "full" else [(4, 5)])
+
+    class Cancelled(Exception):
+        pass
+
+    calls = []
+
+    def cancel(i, steps):
+        calls.append(i)
+        if i == 1:
+            raise Cancelled()
+
+    if variant == "full":
+        with pytest.raises(Cancelled):
+            flow.sample(model, batch, steps=5, substeps=2, on_step=cancel)
+        assert calls == [0, 1]

@@ -1,6 +1,6 @@
 """Symmetry guidance: the signed distance of real extruded profiles (arcs, holes, cuts, extents),
-a plane or axis found from the estimate itself, and guidance that makes a hand-made asymmetric
-program more symmetric."""
+a plane or axis found from the estimate itself, guidance that makes hand-made asymmetric programs
+(a mirror and a rotation case) more symmetric, deterministically for a seed."""
 
 import math
 
@@ -55,6 +55,34 @@ def test_signed_distance_of_a_plate_with_a_hole_a_rounded_end_and_a_cut():
     assert d[6] == pytest.approx(-5.0, abs=1e-4)
 
 
+def test_signed_distance_of_extents_joins_several_parts_and_a_tilted_plane():
+    """Hand-computed distances: a symmetric-extent top with a joined box, a two-sided round leg,
+    and a rail on a plane whose normal is +x (pitch 90: sketch u runs along -z, v along +y)."""
+    join = program.Extrusion(program.Plane((0.0, 0.0, 95.0)), program.Profile(_box_loop(40, 0, 60, 40)),
+                             program.Extent("one_sided", 10.0), "join")
+    top = _slab_part("top", 0, (0.0, 0.0, 100.0), program.Profile(_box_loop(0, 0, 40, 40)),
+                     program.Extent("symmetric", 5.0), more=(join,))  # z 95..105
+    leg = _slab_part("leg", 0, (20.0, 20.0, 50.0), program.Profile(program.Loop(None, (program.Circle((0.0, 0.0), 10.0),))),
+                     program.Extent("two_sided", 30.0, 40.0))  # z 10..80
+    rail = program.Part("apron", 0, (program.Extrusion(program.Plane((100.0, 0.0, 0.0), (0.0, 90.0, 0.0)),
+                                                       program.Profile(_box_loop(0, 0, 20, 20)),
+                                                       program.Extent("one_sided", 30.0), "new"),))
+    prog = program.Program("table", (top, leg, rail))
+    program.validate(prog)
+    cases = [((20, 20, 100), -5.0),  # in the top, 5 from its faces
+             ((50, 20, 100), -5.0),  # in the joined box
+             ((20, 20, 92), 3.0),  # under the top, above the leg
+             ((20, 20, 50), -10.0),  # leg axis: 10 from the round wall
+             ((20, 20, 5), 5.0),  # below the leg's far (distance2) end
+             ((20, 20, 85), 5.0),  # above the leg's near end
+             ((35, 20, 50), 5.0),  # beside the leg
+             ((115, 10, -10), -10.0),  # rail centre
+             ((115, 10, 5), 5.0),  # above the rail (its sketch u runs down)
+             ((95, 10, -10), 5.0)]  # before the rail's start plane
+    d = _sdf(prog, [p for p, _ in cases])
+    assert d == pytest.approx([v for _, v in cases], abs=1e-3)
+
+
 def _table(shift_leg=0.0):
     top = _slab_part("top", 0, (0.0, 0.0, 700.0), program.Profile(_box_loop(-400, -300, 400, 300)))
     legs = []
@@ -84,15 +112,19 @@ def test_guidance_makes_a_hand_made_asymmetric_program_more_symmetric():
     t = encoding.template(s)
     pairs = [(encoding.template(structure.structure_of(p)), encoding.encode(p)) for p in (_table(), _table(60.0))]
     st = encoding.Standardiser.fit(pairs)
-    guide = guidance.Guide(s, t, st, iterations=40, step=0.05)
+    guide = guidance.Guide(s, t, st)
     z = torch.tensor(st.forward(t, encoding.encode(prog)))[None]
     loss = guidance.SymmetryLoss(s)
     before = float(loss(guide.millimetres(z)))
-    delta = guide(z, torch.tensor([0.0]))
-    after = float(loss(guide.millimetres(z + delta)))
+    moved = z
+    for _ in range(10):  # ten guided steps of a trajectory that stands still
+        delta = guide(moved, torch.tensor([0.1]))
+        assert delta.abs().max() <= guidance.MAX_MOVE + 1e-6 and (delta[0][~guide.mask] == 0).all()
+        moved = moved + delta
+    after = float(loss(guide.millimetres(moved)))
     assert after < 0.5 * before, (before, after)
-    moved = encoding.Standardiser.inverse(st, t, (z + delta)[0].numpy())
-    assert abs(moved[2, 0, 0] - 350.0) < abs(470.0 - 350.0) - 30.0  # the pulled leg came back towards x = 350
+    mm = encoding.Standardiser.inverse(st, t, moved[0].numpy())
+    assert abs(mm[2, 0, 0] - 350.0) < abs(470.0 - 350.0) - 30.0  # the pulled leg came back towards x = 350
     assert guide(z, torch.tensor([0.9])) is None  # the schedule: no guidance at high noise
 
 
@@ -114,12 +146,62 @@ def test_rotational_symmetry_uses_the_structure_order_and_a_vertical_axis():
     loss = guidance.SymmetryLoss(s)
     values = torch.tensor(encoding.encode(prog), dtype=torch.float32)[None]
     assert float(loss(values)) < 1e-4
-    _origin, axis = loss.frame(values)
-    assert np.allclose(axis[0].numpy(), (0, 0, 1))
+    origin, axis = loss.frame(values)
+    assert np.allclose(axis[0].numpy(), (0, 0, 1)) and np.allclose(origin[0, :2].numpy(), 0.0, atol=1e-3)
     tilted = torch.tensor(encoding.encode(_stool(3, tilt=0.4)), dtype=torch.float32)[None]
     assert float(loss(tilted)) > 10 * float(loss(values)) + 1e-4
     sym = guidance.symmetry_of(s, encoding.encode(prog))
     assert sym.type == "rotational" and sym.order == 3 and np.allclose(sym.vector, (0, 0, 1))
+
+
+def test_rotational_guidance_turns_a_misplaced_leg_back():
+    prog = _stool(3, tilt=0.4)  # leg 0 turned 0.4 rad away from its place around the axis
+    s = structure.structure_of(prog)
+    t = encoding.template(s)
+    st = encoding.Standardiser.fit([(t, encoding.encode(p)) for p in (_stool(3), _stool(3, tilt=0.2))])
+    guide = guidance.Guide(s, t, st)
+    z = torch.tensor(st.forward(t, encoding.encode(prog)))[None]
+    loss = guidance.SymmetryLoss(s)
+    before = float(loss(guide.millimetres(z)))
+    for _ in range(10):
+        z = z + guide(z, torch.tensor([0.1]))
+    assert float(loss(guide.millimetres(z))) < 0.5 * before
+    x, y = encoding.Standardiser.inverse(st, t, z[0].numpy())[1, 0, 0:2]
+    assert abs(math.atan2(y, x)) < 0.4 - 0.15  # leg 0 came back towards angle 0
+
+
+def _tiny_sampler(prog):
+    from img2cad.stage2 import examples
+    from img2cad.stage2.model import ModelConfig, TrAssembler
+
+    torch.manual_seed(0)
+    vocabulary = program.VOCABULARY["table"]
+    model = TrAssembler(ModelConfig("table", width=32, heads=2, row_depth=1, global_depth=1, ffn=32, components=4,
+                                    vocabulary=vocabulary), torch.randn(len(vocabulary), 384)).eval()
+    t = encoding.template(structure.structure_of(prog))
+    st = encoding.Standardiser.fit([(t, encoding.encode(p)) for p in (prog, _table(60.0))])
+    batch = examples.collate([t], None, [np.zeros((model.image.size, model.image.size, 3), dtype=np.uint8)])
+    return model, batch, t, st
+
+
+def test_guided_sampling_is_deterministic_for_a_seed_and_changes_the_sample():
+    from img2cad.stage2 import flow
+
+    prog = _table(120.0)
+    s = structure.structure_of(prog)
+    model, batch, t, st = _tiny_sampler(prog)
+
+    def draw(seed, guided):
+        guide = guidance.Guide(s, t, st, seed=seed) if guided else None
+        x = flow.sample(model, batch, steps=6, substeps=2, seed=seed, guide=guide)
+        return x, guide
+
+    a, guide = draw(3, True)
+    b, _ = draw(3, True)
+    plain, _ = draw(3, False)
+    assert torch.equal(a, b) and guide.calls > 0
+    assert not torch.equal(a, plain) and (a[~batch.mask] == 0).all() and torch.isfinite(a).all()
+    assert not torch.equal(a, draw(4, True)[0])
 
 
 def test_no_symmetry_means_no_guidance():

@@ -22,8 +22,8 @@ def train_main(args):
         return 1
     cfg = train.TrainConfig(
         data=args.data, category=args.category, out=args.out, steps=args.steps, seed=args.seed, batch=args.batch,
-        lr=args.lr, variant=args.variant, val_every=args.val_every, image_encoder=args.image_encoder,
-        image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
+        lr=args.lr, variant=args.variant, x0_weight=args.x0_weight, val_every=args.val_every,
+        image_encoder=args.image_encoder, image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     try:
         best = train.train(cfg)
@@ -62,6 +62,8 @@ def add_train_parser(train_sub):
     a.add_argument("--batch", type=int, default=8)
     a.add_argument("--lr", type=float, default=3e-4)
     a.add_argument("--variant", default="full", choices=("full", "flat", "nosem", "regression"))
+    a.add_argument("--x0-weight", type=float, default=1.0, metavar="W",
+                   help="flow variants: weight of the x0 squared-error term beside the GM-NLL (0: NLL only)")
     a.add_argument("--val-every", type=int, default=200, metavar="N", help="validate (val split) every N steps")
     a.add_argument("--image-encoder", default="cnn", choices=("cnn", "dinov2"))
     a.add_argument("--image-folder", default=None, metavar="DIR", help="dinov2: local transformers folder")

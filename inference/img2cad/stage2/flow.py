@@ -46,8 +46,16 @@ def _row_log_likelihood(target, means, log_std, logits, mask):
     return torch.logsumexp(component, dim=-1)
 
 
-def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None):
-    """The masked GM-NLL transition loss (regression variant: masked MSE on x0)."""
+def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight=0.0):
+    """The masked GM-NLL transition loss (regression variant: masked MSE on x0), plus
+    `x0_weight` × the masked squared error of the mixture's mean x0 estimate.
+
+    Why the extra term: with the NLL alone the mixture's x0 estimate at high noise — where the
+    image has to carry the prediction — learns far slower than a regression head does (on chairs,
+    after 2500 steps, the flow model's estimate from pure noise scored CD 0.35 against the
+    regression head's 0.17), because low-noise rows with tiny variances dominate the gradient.
+    The squared error gives every noise level the same direct signal; the NLL still shapes the
+    mixture around that mean."""
     x0, mask = batch.values, batch.mask
     rows = mask.any(-1)
     B = x0.shape[0]
@@ -74,7 +82,11 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None):
     log_std_low = 0.5 * torch.log(v + c0 * c0 * torch.exp(2.0 * log_std0))
     ll = _row_log_likelihood(x_low, means_low, log_std_low, mix.logits, mask)
     dims = mask.sum(-1).clamp(min=1)
-    return -(ll / dims)[rows].mean()  # per predicted number, so categories with long rows compare
+    nll = -(ll / dims)[rows].mean()  # per predicted number, so categories with long rows compare
+    if not x0_weight:
+        return nll
+    err = ((_mean(means0, mix.logits) - x0) ** 2 * mask).sum(-1)
+    return nll + x0_weight * err[rows].mean()
 
 
 def noise_grid(steps, substeps, shift, device=None):
@@ -105,9 +117,12 @@ def _mean(means, logits):
 
 
 @torch.no_grad()
-def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None):
+def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None, on_step=None):
     """Standardised x0 samples [B, P, R, A]; deterministic for (inputs, seed). `guide(x0_hat, sigma)`,
-    when given, returns a correction δ of the estimate, applied to the state as (1 − σ)·δ."""
+    when given, returns a correction δ of the estimate (or None), applied to the state as (1 − σ)·δ
+    (the regression head: once, at σ = 0).
+    `on_step(i, steps)` is called after each outer step (once, as the last step, by the one-shot
+    regression head); an exception it raises propagates: that is how a caller cancels."""
     mask = batch.mask
     image_tokens = model.encode_image(batch.images)
     B = mask.shape[0]
@@ -115,7 +130,10 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
         pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
                      image_tokens).means[..., 0, :]
         if guide is not None:
-            pred = pred + guide(pred, torch.zeros(B, device=mask.device))
+            delta = guide(pred, torch.zeros(B, device=mask.device))
+            pred = pred if delta is None else pred + delta
+        if on_step is not None:
+            on_step(steps - 1, steps)
         return torch.where(mask, pred, torch.zeros_like(pred))
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
     x = torch.randn(mask.shape, generator=gen).to(mask.device)
@@ -149,4 +167,6 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
             v = (x - estimate) / s.view(-1, 1, 1, 1)
             x = x + v * (s_next - s).view(-1, 1, 1, 1)
             x = torch.where(mask, x, torch.zeros_like(x))
+        if on_step is not None:
+            on_step(i, steps)
     return x

@@ -44,6 +44,7 @@ class TrainConfig:
     weight_decay: float = 1e-2
     clip: float = 1.0
     variant: str = "full"
+    x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
     val_every: int = 200
     image_encoder: str = "cnn"
     image_folder: str = ""
@@ -117,7 +118,7 @@ def train(cfg, log=print):
                    for k in range(min(VAL_BATCHES, len(val_set)))]
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
-                          "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "seed": cfg.seed, "world_size": world}}
+                          "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight, "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -125,7 +126,7 @@ def train(cfg, log=print):
         batch = examples.batch_of([train_set[i] for i in pick], standardiser)
         batch = batch._replace(images=examples.augment(batch.images, rng)).to(device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT)
+            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight)
         opt.zero_grad(set_to_none=True)
         value.backward()
         for group in opt.param_groups:
@@ -137,7 +138,7 @@ def train(cfg, log=print):
         if rank == 0:
             _progress(step, cfg.steps, loss_value, time.time() - started, step - first)
         if step % cfg.val_every == 0 or step == cfg.steps:
-            val = validation_loss(model, val_batches)
+            val = validation_loss(model, val_batches, cfg.x0_weight)
             model.train()
             improved = val < best
             best = min(best, val)
@@ -177,13 +178,13 @@ class _Wrapped:
 
 
 @torch.no_grad()
-def validation_loss(model, batches):
+def validation_loss(model, batches, x0_weight=0.0):
     """Mean loss over fixed val batches with fixed noise: comparable from one call to the next."""
     model.eval()
     total = 0.0
     for k, batch in enumerate(batches):
         gen = torch.Generator(device=batch.values.device).manual_seed(1000 + k)
-        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen))
+        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen, x0_weight=x0_weight))
     return total / len(batches)
 
 
