@@ -21,6 +21,7 @@ from freecad_img2cad import planar, program
 
 MIN_VOLUME = 1e-6  # mm^3: anything smaller is a degenerate solid
 VOLUME_RTOL = 1e-6  # a join may not lose, and a cut may not add, more than this fraction
+FUSE_RTOL = 1e-3  # the fused object against its parts: OCCT's volumes of curved unions drift by ~0.05 %
 
 
 class KernelError(program.ProgramError):
@@ -54,7 +55,7 @@ def build(prog):
     solid, face_parts = _fuse(parts)
     volume = _checked_volume(solid, "object")
     part_volumes = [p.shape.Volume() for p in parts]
-    if volume < max(part_volumes) * (1 - VOLUME_RTOL) or volume > sum(part_volumes) * (1 + VOLUME_RTOL):
+    if volume < max(part_volumes) * (1 - FUSE_RTOL) or volume > sum(part_volumes) * (1 + FUSE_RTOL):
         raise KernelError("object", "fusing the parts gave volume %.6g mm^3, outside [largest part %.6g, sum %.6g]"
                           % (volume, max(part_volumes), sum(part_volumes)))
     solids = solid.Solids()

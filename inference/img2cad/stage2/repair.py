@@ -18,10 +18,11 @@ from freecad_img2cad import planar, program
 
 SWEEP_TRIES = 4
 HOLE_TRIES = 6
+ARC_STEP_DEGREES = 1.0  # arcs sampled this finely: the default 5° misses crossings next to arcs, which OCCT rejects
 
 
 def _ok(loop):
-    poly = loop.polygon()
+    poly = loop.polygon(ARC_STEP_DEGREES)
     return not planar.polygon_self_intersects(poly) and planar.signed_area(poly) > 0
 
 
