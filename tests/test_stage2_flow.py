@@ -163,3 +163,14 @@ def test_on_step_is_called_after_every_step_and_its_exception_stops_the_sampling
         with pytest.raises(Cancelled):
             flow.sample(model, batch, steps=5, substeps=2, on_step=cancel)
         assert calls == [0, 1]
+
+
+def test_the_x0_term_adds_a_positive_squared_error_in_proportion_to_its_weight(batch):
+    model = tiny("full")
+
+    def value(weight):
+        return float(flow.loss(model, batch, generator=torch.Generator().manual_seed(3), x0_weight=weight))
+
+    nll, once, twice = value(0.0), value(1.0), value(2.0)
+    assert once - nll > 0  # an untrained model's x0 estimate is off
+    assert twice - nll == pytest.approx(2.0 * (once - nll), rel=1e-4)

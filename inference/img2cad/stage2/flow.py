@@ -53,8 +53,8 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
     Why the extra term: with the NLL alone the mixture's x0 estimate at high noise — where the
     image has to carry the prediction — learns far slower than a regression head does (on chairs,
     after 2500 steps, the flow model's estimate from pure noise scored CD 0.35 against the
-    regression head's 0.17), because low-noise rows with tiny variances dominate the gradient.
-    The squared error gives every noise level the same direct signal; the NLL still shapes the
+    regression head's 0.17) — probably because low-noise rows with tiny variances dominate the
+    gradient (not measured). The squared error gives every noise level the same direct signal; the NLL still shapes the
     mixture around that mean."""
     x0, mask = batch.values, batch.mask
     rows = mask.any(-1)

@@ -118,7 +118,8 @@ def train(cfg, log=print):
                    for k in range(min(VAL_BATCHES, len(val_set)))]
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
-                          "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight, "seed": cfg.seed, "world_size": world}}
+                          "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
+                          "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
