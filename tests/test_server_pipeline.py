@@ -13,7 +13,7 @@ import pytest
 from PIL import Image
 
 from freecad_img2cad import client, program
-from img2cad.server import dimensions, kernel_worker, pipeline, service
+from img2cad.server import dimensions, kernel_worker, pipeline, protocol, service
 
 from conftest import EXAMPLES, REPO
 
@@ -60,6 +60,16 @@ def test_predict_returns_built_candidates_at_the_known_size(server_address):
         assert Image.open(io.BytesIO(base64.b64decode(candidate["thumbnail"]))).format == "PNG"
     scores = [c["score"] for c in reply["candidates"]]
     assert scores == sorted(scores, reverse=True)
+
+
+def test_unguided_temperature_zero_gives_the_same_program_for_every_seed_and_a_bad_one_is_named(server_address):
+    with client.Client(server_address, "tok", timeout=300) as c:
+        params = {"image": PHOTO, "category": "chair", "steps": 8, "guidance": False, "temperature": 0, "formats": []}
+        first, second = (c.call("predict", dict(params, seed=seed), timeout=300) for seed in (1, 2))
+        assert first["candidates"][0]["program"] == second["candidates"][0]["program"]
+        with pytest.raises(client.ServerError) as e:
+            c.call("predict", dict(params, temperature=-1))
+        assert e.value.code == protocol.INVALID_PARAMS and "params.temperature" in e.value.message
 
 
 def test_predict_command_writes_program_mesh_and_step(tmp_path, server_address):

@@ -135,6 +135,49 @@ def test_the_sampler_recovers_a_known_mixture():
         assert nearest.max() < 0.05, nearest
 
 
+def _gaussian_data_model(centre, spread):
+    """A 'network' with the exact velocity distribution of data ~ N(centre, spread² I) in the first dims."""
+    full = torch.zeros(encoding.ARGS)
+    full[:len(centre)] = centre
+
+    class Exact(torch.nn.Module):
+        config = ModelConfig("table", "full", vocabulary=VOCAB)
+
+        def encode_image(self, images):
+            return None
+
+        def forward(self, batch, x, t, image_tokens=None):
+            tt = t.view(-1, 1, 1, 1)
+            precision = 1.0 / spread ** 2 + (1.0 - tt) ** 2 / tt ** 2
+            x0_mean = (full / spread ** 2 + (1.0 - tt) * x / tt ** 2) / precision
+            means = ((x - x0_mean) / tt)[..., None, :]  # u = (x_t - x0) / t
+            log_std = -0.5 * torch.log(precision.view(-1)) - torch.log(t)
+            return Mixture(means, torch.zeros(*x.shape[:3], 1), log_std)
+
+    return Exact()
+
+
+def _points_batch(n):
+    mask = torch.zeros(n, 1, 1, encoding.ARGS, dtype=torch.bool)
+    mask[..., :2] = True
+    return examples.Batch(torch.zeros(n, 3, 8, 8), torch.full((n, 1, 1), encoding.LINE), mask,
+                          torch.zeros(n, 1, dtype=torch.long), torch.zeros(n, 1, dtype=torch.long),
+                          torch.zeros(n, 1, 1, encoding.ARGS))
+
+
+def test_temperature_scales_the_spread_of_the_samples_around_the_same_centre():
+    centre, spread = torch.tensor([1.0, -2.0]), 0.8
+    model, b = _gaussian_data_model(centre, spread), _points_batch(512)
+    for temperature in (1.0, 0.5):
+        x = flow.sample(model, b, steps=16, substeps=4, seed=3, temperature=temperature)[:, 0, 0, :2]
+        assert torch.allclose(x.mean(0), centre, atol=0.12)
+        assert abs(float(x.std(0).mean()) - temperature * spread) < 0.06
+    cold = [flow.sample(model, b, steps=16, seed=s, temperature=0.0)[:, 0, 0, :2] for s in (0, 1)]
+    assert torch.equal(cold[0], cold[1]) and torch.allclose(cold[0], centre.expand(512, 2), atol=1e-3)
+    with pytest.raises(ValueError, match="temperature"):
+        flow.sample(model, b, temperature=-0.1)
+
+
 def test_minilm_label_table_places_related_labels_closer():
     table = minilm_table(("leg", "foot", "top"), "table")
     assert table.shape == (3, 384)

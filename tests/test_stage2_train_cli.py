@@ -38,9 +38,9 @@ def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, ca
     report = str(tmp_path / "report.json")
     assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
                  os.path.join(out, "assembler"), "--split", "val", "--steps", "2", "--guidance", "off",
-                 "--out", report]) == 0
+                 "--temperature", "0.5", "--out", report]) == 0
     printed = capsys.readouterr().out
-    assert "table val (nosem, guidance off, 1 objects" in printed
+    assert "table val (nosem, guidance off, temperature 0.5, 1 objects" in printed
     r = json.load(open(report))
     assert r["objects"] == 1 and 0.0 <= r["occ"] <= 1.0 and r["gt_sym_chamfer"] is not None
 

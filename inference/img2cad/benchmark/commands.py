@@ -13,6 +13,7 @@ import time
 from freecad_img2cad import program
 
 from .. import clitools
+from ..stage2 import TEMPERATURE
 from . import methods
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
@@ -37,6 +38,8 @@ def add_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=32, help="stage-2 sampling steps")
     p.add_argument("--samples", type=int, default=1, help="stage-2 samples per object (the first returned is scored)")
+    p.add_argument("--temperature", type=float, default=TEMPERATURE,
+                   help="stage-2 starting-noise scale (default %(default)s; 0: the noise mean)")
     p.add_argument("--views", type=int, default=2, choices=(1, 2), help="2: also run img2cad on the arbitrary view 1")
     p.add_argument("--grid", type=int, default=3, metavar="K", help="objects per category in the qualitative grid")
     p.add_argument("--workers", type=int, default=1, help="worker processes (results do not depend on it)")
@@ -162,8 +165,8 @@ def command_line(args):
         words += ["--data", d]
     for d in args.train_data or ():
         words += ["--train-data", d]
-    for name in ("split", "structure", "config", "categories", "methods", "limit", "seed", "steps", "samples", "views",
-                 "grid", "workers", "threads", "out"):
+    for name in ("split", "structure", "config", "categories", "methods", "limit", "seed", "steps", "samples",
+                 "temperature", "views", "grid", "workers", "threads", "out"):
         value = getattr(args, name)
         if value is not None:
             words += ["--" + name.replace("_", "-"), ",".join(value) if isinstance(value, list) else str(value)]
@@ -211,8 +214,8 @@ def _run(args):
             where = args.config if config.get("ablations") else os.path.relpath(methods.ablation_stem(v, "<category>"))
             skipped.append("%s: no weights for %s (looked in %s)" % (v, ", ".join(missing), where))
     keep = frozenset(r.id for c in categories for r in [x for x in records if x.category == c][:args.grid])
-    plan = methods.Plan(chosen_methods, args.structure, args.steps, args.samples, args.seed, args.views,
-                        config.get("structure_weights"), config.get("assembler", {}), ablations,
+    plan = methods.Plan(chosen_methods, args.structure, args.steps, args.samples, args.seed, args.temperature,
+                        args.views, config.get("structure_weights"), config.get("assembler", {}), ablations,
                         keep_programs=keep, threads=args.threads)
     models = methods.Models(plan)
     weight_ids = _load_weights(plan, models, categories)
@@ -229,7 +232,8 @@ def _run(args):
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "host": "%d CPUs, load %.1f at the end" % (os.cpu_count() or 0, os.getloadavg()[0]),
         "split": args.split, "structure": args.structure, "steps": args.steps, "samples": args.samples,
-        "seed": args.seed, "views": args.views, "workers": args.workers, "threads": args.threads,
+        "temperature": args.temperature, "seed": args.seed, "views": args.views, "workers": args.workers,
+        "threads": args.threads,
         "categories": list(categories), "methods": list(chosen_methods), "skipped": skipped,
         "data": [{"root": root, "category": s.get("category"), "seed": s.get("seed"), "views": s.get("views"),
                   "size": s.get("size"), "objects": len(chosen_ids & {r.id for r in rs})}

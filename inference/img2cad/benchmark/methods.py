@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 from freecad_img2cad import program, structure
 
+from ..stage2 import TEMPERATURE
+
 METHODS = ("img2cad", "img2cad-gt", "guidance-off", "flat", "nosem", "regression", "retrieval", "template",
            "ground-truth")
 ABLATIONS = ("flat", "nosem", "regression")
@@ -41,6 +43,7 @@ class Plan:
     steps: int = 32
     samples: int = 1
     seed: int = 0
+    temperature: float = TEMPERATURE
     views: int = 2  # img2cad is run on view 0 (frontal) and, when 2, view 1 (arbitrary)
     structure_weights: str = None  # None: the shipped stage-1 weights
     assembler: dict = field(default_factory=dict)  # category -> weights stem (absent: shipped)
@@ -150,7 +153,8 @@ class Predictor:
         start = time.perf_counter()
         try:
             progs = assembler.sample(image, struct, n=self.plan.samples, steps=self.plan.steps,
-                                     guidance=method in ("img2cad", "img2cad-gt"), seed=self.plan.seed)
+                                     guidance=method in ("img2cad", "img2cad-gt"), seed=self.plan.seed,
+                                     temperature=self.plan.temperature)
         except (program.ProgramError, ValueError) as e:
             progs, note = [], str(e)
         else:

@@ -22,6 +22,7 @@ import time
 
 from freecad_img2cad import program
 
+from ..stage2 import TEMPERATURE
 from . import dimensions, images, preprocess
 from .protocol import BAD_INPUT, INVALID_PARAMS, RpcError, param
 
@@ -177,7 +178,7 @@ class Pipeline:
                 assembler = self.models.assembler(category)
                 # build=False: each candidate is built once, in the guarded kernel child
                 programs = assembler.sample(prepared.image, chosen.structure, n=count, steps=options["steps"],
-                                            guidance=options["guidance"],
+                                            guidance=options["guidance"], temperature=options["temperature"],
                                             seed=options["seed"] + number + RESAMPLE_SEED_STRIDE * attempt,
                                             on_step=_sampling_progress(job, number, len(shares)), build=False)
                 spent["assemble"] += time.monotonic() - mark
@@ -311,6 +312,7 @@ def predict_options(params):
         "keep": param(params, "keep", int, default=MAX_CANDIDATES, low=1, high=MAX_CANDIDATES),
         "steps": param(params, "steps", int, default=32, low=1, high=1000),
         "guidance": param(params, "guidance", bool, default=True),
+        "temperature": param(params, "temperature", (int, float), default=TEMPERATURE, low=0, high=2),
         "seed": param(params, "seed", int, default=0, low=0, high=2 ** 31 - 1),
         "known_dimension": known,
         "formats": _formats(params, PREDICT_FORMATS, ["stl", "step", "thumbnail"]),

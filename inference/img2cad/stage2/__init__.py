@@ -6,3 +6,7 @@ encoders), flow (GM transition loss, GM-ODE sampler), guidance (signed distance,
 losses), repair (legal loops), assembler (the interface: Assembler.sample, load_assembler),
 weights (weight files), examples (data -> batches), train, evaluate, commands (CLI).
 """
+
+# The sampler's default starting-noise scale (flow.sample); here so that command lines can show
+# it without importing torch.
+TEMPERATURE = 1.0

@@ -20,7 +20,7 @@ import numpy as np
 
 from freecad_img2cad import program
 
-from . import encoding, examples, flow, repair, weights
+from . import TEMPERATURE, encoding, examples, flow, repair, weights
 from . import guidance as symmetry
 
 log = logging.getLogger(__name__)
@@ -36,8 +36,10 @@ class Assembler:
         self.size = model.image.size
         self.last_report = {}  # what the last sample() call did: samples drawn, dropped and why, guidance
 
-    def sample(self, image, structure, n=1, steps=32, guidance=True, seed=0, on_step=None, build=True):
+    def sample(self, image, structure, n=1, steps=32, guidance=True, seed=0, on_step=None, build=True,
+               temperature=TEMPERATURE):
         """Up to n valid programs, most typical first (fewer when samples fail to validate or build).
+        `temperature` scales the starting noise (flow.sample; the regression head ignores it).
 
         `on_step(i, steps)` is called after each sampling step; an exception it raises stops
         the sampling and propagates (how a server cancels). `build=False` only validates: for
@@ -53,7 +55,8 @@ class Assembler:
         guide = None
         if guidance and structure.symmetry != "none":
             guide = symmetry.Guide(structure, template, self.standardiser, seed=seed)
-        x = flow.sample(self.model, batch, steps=steps, shift=self.shift, seed=seed, guide=guide, on_step=on_step)
+        x = flow.sample(self.model, batch, steps=steps, shift=self.shift, seed=seed, guide=guide, on_step=on_step,
+                        temperature=temperature)
         standardised = [x[k].numpy() for k in range(n)]
         values = [self.standardiser.inverse(template, z) for z in standardised]
         programs, dropped, repaired = [], [], 0

@@ -5,6 +5,7 @@ import shlex
 import sys
 
 from .. import clitools
+from . import TEMPERATURE
 
 
 def _error(message):
@@ -41,7 +42,7 @@ def evaluate_main(args):
         return _error("%s: no such dataset folder" % args.data)
     try:
         report = evaluate.run(args.data, args.category, args.weights, args.split, args.limit, args.samples,
-                              args.steps, args.guidance, args.seed)
+                              args.steps, args.guidance, args.seed, args.temperature)
     except (DatasetError, weights.WeightsError, ValueError, OSError) as e:
         return _error(str(e))
     text = evaluate.format_report(report)
@@ -84,6 +85,8 @@ def add_evaluate_parser(evaluate_sub):
     e.add_argument("--samples", type=int, default=1, help="samples per object (the first valid one is scored)")
     e.add_argument("--steps", type=int, default=32)
     e.add_argument("--guidance", choices=("on", "off"), default="on")
+    e.add_argument("--temperature", type=float, default=TEMPERATURE,
+                   help="starting-noise scale of the sampler (default %(default)s; 0: the noise mean)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--out", default=None, metavar="JSON", help="also write the report here")
     e.set_defaults(run=evaluate_main)

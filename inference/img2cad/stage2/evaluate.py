@@ -16,11 +16,12 @@ import numpy as np
 from freecad_img2cad import files, structure
 
 from ..benchmark import scoring
-from . import examples
+from . import TEMPERATURE, examples
 from .assembler import load_assembler
 
 
-def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32, guidance="on", seed=0):
+def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32, guidance="on", seed=0,
+        temperature=TEMPERATURE):
     from ..data import dataset
 
     examples.check_category(category)
@@ -34,7 +35,8 @@ def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32
     for r in records:
         struct = structure.structure_of(r.program())
         start = time.perf_counter()
-        progs = assembler.sample(r.image(0), struct, n=samples, steps=steps, guidance=guidance == "on", seed=seed)
+        progs = assembler.sample(r.image(0), struct, n=samples, steps=steps, guidance=guidance == "on", seed=seed,
+                                 temperature=temperature)
         seconds.append(time.perf_counter() - start)
         ref_mesh, _ = r.mesh()
         row = {"id": r.id, "symmetry": struct.symmetry, "ok": bool(progs), "seconds": round(seconds[-1], 3),
@@ -46,6 +48,7 @@ def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32
     return {
         "category": category, "split": split, "weights": assembler.meta["id"], "variant": assembler.model.config.variant,
         "objects": len(rows), "samples": samples, "steps": steps, "guidance": guidance, "seed": seed,
+        "temperature": temperature,
         "occ": len(ok) / len(rows),
         "cd": _mean(r["cd"] for r in ok), "scc": _mean(r["scc"] for r in ok),
         "sym_chamfer": _mean(r["sym_chamfer"] for r in ok),
@@ -64,9 +67,10 @@ def format_report(report):
     def f(v, fmt="%.4f"):
         return "n/a" if v is None else fmt % v
 
-    return ("%s %s (%s, guidance %s, %d objects, %d samples, %d steps): CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
+    return ("%s %s (%s, guidance %s, temperature %g, %d objects, %d samples, %d steps): CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
             "(ground truth %s)  median %.2f s/object" % (
-                report["category"], report["split"], report["variant"], report["guidance"], report["objects"],
+                report["category"], report["split"], report["variant"], report["guidance"], report["temperature"],
+                report["objects"],
                 report["samples"], report["steps"], f(report["cd"]), report["occ"], f(report["scc"], "%.2f"),
                 f(report["sym_chamfer"]), f(report["gt_sym_chamfer"]), report["median_seconds_per_object"]))
 

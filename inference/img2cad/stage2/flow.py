@@ -11,8 +11,8 @@ over predicted entries only, log-sum-exp over components, mean over rows. The sh
 the model's config and the sampler uses the same one (the official code trains with 0.5
 and samples with 1.0).
 
-Sampler: Euler steps on the shifted noise grid with substeps; substep 0 uses the mixture's
-mean, later substeps the closed-form x0 posterior of the same mixture at the new state
+Sampler: from the starting noise scaled by a temperature, Euler steps on the shifted noise grid
+with substeps; substep 0 uses the mixture's mean, later substeps the closed-form x0 posterior of the same mixture at the new state
 (no network call); order 2 moves every mixture mean by the multistep correction built from
 the previous step's mixture carried to the current state. Masked entries stay 0.
 """
@@ -20,6 +20,8 @@ the previous step's mixture carried to the current state. Masked entries stay 0.
 import math
 
 import torch
+
+from . import TEMPERATURE
 
 SHIFT = 0.5
 TRANS_RATIO = 0.7
@@ -117,8 +119,12 @@ def _mean(means, logits):
 
 
 @torch.no_grad()
-def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None, on_step=None):
-    """Standardised x0 samples [B, P, R, A]; deterministic for (inputs, seed). `guide(x0_hat, sigma)`,
+def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None, on_step=None,
+           temperature=TEMPERATURE):
+    """Standardised x0 samples [B, P, R, A]; deterministic for (inputs, seed). `temperature` scales
+    the starting noise: 1 draws from the model's distribution, 0 follows the one ODE path from the
+    noise mean (the same program for every seed), values between trade diversity for typicality.
+    `guide(x0_hat, sigma)`,
     when given, returns a correction δ of the estimate (or None), applied to the state as (1 − σ)·δ
     (the regression head: once, at σ = 0).
     `on_step(i, steps)` is called after each outer step (once, as the last step, by the one-shot
@@ -136,7 +142,9 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
             on_step(steps - 1, steps)
         return torch.where(mask, pred, torch.zeros_like(pred))
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
-    x = torch.randn(mask.shape, generator=gen).to(mask.device)
+    if temperature < 0:
+        raise ValueError("temperature must be at least 0, not %g" % temperature)
+    x = float(temperature) * torch.randn(mask.shape, generator=gen).to(mask.device)
     x = torch.where(mask, x, torch.zeros_like(x))
     grid = noise_grid(steps, substeps, shift, mask.device)
     previous = None  # (x0 mixture means, log-std, logits, state, sigma, estimate) of the last step
