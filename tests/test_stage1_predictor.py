@@ -46,6 +46,29 @@ def test_resume_continues_from_the_checkpoint(trained, capfd):
     assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 14
 
 
+def test_init_carries_trained_weights_to_a_larger_image_and_refuses_another_decoder(trained, tmp_path, capfd):
+    root, out = trained
+    weights = str(out / "structure-builtin.safetensors")
+    larger = [a if a != "32" or i != TINY.index("--size") + 1 else "48" for i, a in enumerate(TINY)]
+    assert run(["train", "structure", "--data", str(root / "data"), "--out", str(tmp_path / "big"), "--steps", "2",
+                "--eval-every", "2", "--init", weights, "--precision", "bf16"] + larger) == 0
+    assert "position grid 4x4 -> 6x6" in capfd.readouterr().err
+    record = json.loads((tmp_path / "big" / "structure-builtin.json").read_text())
+    assert record["model"]["image_size"] == 48
+    start = record["training"]["history"][0]
+    assert start["init"]["image_size"] == 32 and start["init"]["history"][0]["command"].startswith("img2cad train")
+    assert "--init" in start["command"] and "--precision bf16" in start["command"]
+    model, _, _, _ = predictor.load_model(str(tmp_path / "big" / "structure-builtin.safetensors"))
+    source, _, _, _ = predictor.load_model(weights)
+    assert model.encoder.position.shape[1] == 36
+    # the decoder itself is carried over unchanged (the run is 2 steps: close, not equal)
+    assert torch.allclose(model.head.weight, source.head.weight, atol=0.02)
+    wider = [a if a != "32" or i != TINY.index("--width") + 1 else "64" for i, a in enumerate(TINY)]
+    assert run(["train", "structure", "--data", str(root / "data"), "--out", str(tmp_path / "wide"), "--steps", "1",
+                "--init", weights] + wider) == 1
+    assert "their model differs (width 32 there, 64 here)" in capfd.readouterr().err
+
+
 def test_predictions_parse_are_ranked_and_respect_the_category(trained):
     _, out = trained
     pred = predictor.load_predictor("builtin", str(out / "structure-builtin.safetensors"))

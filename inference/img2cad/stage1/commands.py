@@ -24,6 +24,10 @@ def add_train_arguments(p):
     p.add_argument("--category", default="all", choices=("all", "chair", "table", "storagefurniture"))
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init", default=None, metavar="WEIGHTS",
+                   help="start from these .safetensors weights (same decoder; the image size may differ)")
+    p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
+                   help="auto: fp32 (bf16 autocast measured slower on CPUs without bf16 instructions)")
 
 
 def command_line(args):
@@ -32,7 +36,7 @@ def command_line(args):
     for path in args.data:
         words += ["--data", path]
     for name in ("out", "steps", "seed", "batch", "lr", "size", "width", "layers", "ffn", "eval_every", "category",
-                 "threads"):
+                 "threads", "precision") + (("init",) if args.init else ()):
         words += ["--" + name.replace("_", "-"), str(getattr(args, name))]
     return " ".join(shlex.quote(w) for w in words + (["--resume"] if args.resume else []))
 
@@ -57,7 +61,7 @@ def main(args):
         train.train(args.data, args.out, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
                     resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
                     threads=args.threads, model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn},
-                    command=command_line(args))
+                    command=command_line(args), init=args.init, precision=args.precision)
     except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 1

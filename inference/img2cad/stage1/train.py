@@ -2,7 +2,10 @@
 
 Every view of every train-split object is one example (view 0 is frontal, the others
 arbitrary). Teacher-forced cross-entropy over the structure tokens, AdamW with warm-up
-and cosine decay, bf16 autocast on CPU, light photometric and shift augmentation.
+and cosine decay, light photometric and shift augmentation. Precision "auto" is fp32: on
+this project's CPUs (no bf16 instructions) bf16 autocast made a 128-px step 1.6x slower
+(docs/benchmarks.md). `init` starts from trained weights (the image position grid resized
+when the image size changes), so a model can be carried to larger images or new data.
 Every `eval_every` steps the model decodes (greedy, grammar-constrained) a fixed subset
 of the val split; the weights with the lowest val token loss are kept as
 `structure-builtin.safetensors` in the output folder (the exact-match rate is logged and
@@ -26,6 +29,7 @@ from . import predictor, tokens
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "structure-builtin.safetensors"
 WARMUP = 300
+PRECISIONS = ("auto", "fp32", "bf16")
 VAL_EXAMPLES = 120
 
 
@@ -111,6 +115,40 @@ def learning_rate(step, steps, peak):
     return peak * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t))))
 
 
+def _autocast(precision):
+    import torch
+
+    if precision not in PRECISIONS:
+        raise ValueError("precision must be one of %s, not %r" % (", ".join(PRECISIONS), precision))
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
+
+
+def initial_weights(model, path, log):
+    """Load `path`'s weights into `model`; returns their record for the training history.
+    The decoder must match; the image position grid is resized bilinearly to this size."""
+    import torch
+    import torch.nn.functional as F
+
+    source, config, _, _ = predictor.load_model(path)
+    mine, theirs = model.cfg.to_dict(), dict(config["model"])
+    differs = [k for k in mine if k != "image_size" and mine[k] != theirs.get(k)]
+    if differs:
+        raise predictor.WeightsError(path, "cannot start from these weights: their model differs (%s)" % ", ".join(
+            "%s %s there, %s here" % (k, theirs.get(k), mine[k]) for k in differs))
+    state = source.state_dict()
+    grid, old = mine["image_size"] // 8, theirs["image_size"] // 8
+    if grid != old:
+        position = state["encoder.position"].reshape(1, old, old, -1).permute(0, 3, 1, 2)
+        position = F.interpolate(position, size=(grid, grid), mode="bilinear", align_corners=False)
+        state["encoder.position"] = position.permute(0, 2, 3, 1).reshape(1, grid * grid, -1)
+        log("init: image position grid %dx%d -> %dx%d" % (old, old, grid, grid))
+    with torch.no_grad():
+        model.load_state_dict(state)
+    training = config.get("training", {})
+    return {"path": path, "config_hash": config["config_hash"], "image_size": theirs["image_size"],
+            "history": training.get("history", []), "selected": training.get("selected")}
+
+
 def loss_of(model, images, seqs, pad):
     import torch.nn.functional as F
 
@@ -119,7 +157,7 @@ def loss_of(model, images, seqs, pad):
     return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), batch[:, 1:].reshape(-1), ignore_index=pad)
 
 
-def validate(model, vocab, limits, val, batch=64):
+def validate(model, vocab, limits, val, batch=64, precision="auto"):
     """(exact-match rate, mean token loss) on the val examples; the model is left in train mode."""
     import torch
 
@@ -131,7 +169,7 @@ def validate(model, vocab, limits, val, batch=64):
         for i in range(0, len(val.ids), batch):
             x = to_tensor(val.images[i:i + batch])
             seqs = val.ids[i:i + batch]
-            with torch.autocast("cpu", dtype=torch.bfloat16):
+            with _autocast(precision):
                 losses.append(float(loss_of(model, x, seqs, vocab.id(tokens.PAD))))
             found = predictor.greedy(model, vocab, x, [None] * len(seqs), limits)
             exact += sum(vocab.decode(ids) == vocab.decode(target) for (ids, _), target in zip(found, seqs))
@@ -152,7 +190,7 @@ def val_subset(val, count, seed):
 
 
 def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=64, eval_every=500,
-          category="all", threads=1, model_options=None, command=None, log=None):
+          category="all", threads=1, model_options=None, command=None, log=None, init=None, precision="auto"):
     """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record."""
     import torch
 
@@ -171,6 +209,7 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
     cfg = ModelConfig(vocab_size=len(vocab), image_size=size, max_len=limits.max_len, **(model_options or {}))
     torch.manual_seed(seed)
     model = StructureModel(cfg)
+    _autocast(precision)  # checks the name before any work
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
     generator = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -189,9 +228,14 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
         torch.set_rng_state(state["torch_rng"])
         step, record, history = state["step"], state["best"], state["history"]
         log("resumed from %s at step %d" % (ckpt_path, step))
+    elif init:
+        started_from = initial_weights(model, init, log)
+        log("init: weights of %s (config %s)" % (init, started_from["config_hash"]))
     log("model: %d parameters, image %d px" % (parameter_count(model), size))
     config = predictor.model_config(cfg, vocab, limits)
     history.append({"from_step": step, "command": command, "data": [_data_settings(r) for r in roots]})
+    if init and step == 0:
+        history[-1]["init"] = started_from
     config["training"] = {"history": history, "seed": seed, "steps": steps, "batch": batch, "lr": lr,
                           "category": category}
     pad = vocab.id(tokens.PAD)
@@ -206,7 +250,7 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
         x = augment(to_tensor(train_set.images[idx]), generator)
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(step, steps, lr)
-        with torch.autocast("cpu", dtype=torch.bfloat16):
+        with _autocast(precision):
             loss = loss_of(model, x, [train_set.ids[i] for i in idx], pad)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -220,7 +264,7 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
                 % (step, steps, np.mean(running), learning_rate(step, steps, lr), rate, (steps - step) / rate / 60))
             tick, running = time.monotonic(), []
         if step % eval_every == 0 or step == steps:
-            exact, vloss = validate(model, vocab, limits, val)
+            exact, vloss = validate(model, vocab, limits, val, precision=precision)
             better = vloss < record["val_loss"]
             log("val at step %d: exact %.3f  loss %.4f%s" % (step, exact, vloss, "  (best so far)" if better else ""))
             if better:
