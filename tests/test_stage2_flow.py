@@ -104,17 +104,28 @@ def test_sampling_is_deterministic_for_a_seed_and_keeps_masked_entries_at_zero(b
     assert (a[~batch.mask] == 0).all() and torch.isfinite(a).all()
 
 
+class _ExactVelocity(torch.nn.Module):
+    """A stand-in network whose velocity mixture is known in closed form (no image)."""
+    config = ModelConfig("table", "full", vocabulary=VOCAB)
+
+    def encode_image(self, images):
+        return None
+
+
+def _points_batch(n):
+    mask = torch.zeros(n, 1, 1, encoding.ARGS, dtype=torch.bool)
+    mask[..., :2] = True
+    return examples.Batch(torch.zeros(n, 3, 8, 8), torch.full((n, 1, 1), encoding.LINE), mask,
+                          torch.zeros(n, 1, dtype=torch.long), torch.zeros(n, 1, dtype=torch.long),
+                          torch.zeros(n, 1, 1, encoding.ARGS))
+
+
 def test_the_sampler_recovers_a_known_mixture():
     """A 'network' that returns the exact velocity mixture of a two-point data set must send
     noise to one of the two points (checks the grid, substep posteriors and order-2 correction)."""
     points = torch.tensor([[1.5, -0.5], [-1.0, 2.0]])
 
-    class Exact(torch.nn.Module):
-        config = ModelConfig("table", "full", vocabulary=VOCAB)
-
-        def encode_image(self, images):
-            return None
-
+    class Exact(_ExactVelocity):
         def forward(self, batch, x, t, image_tokens=None):
             tt = t.view(-1, 1, 1, 1)
             xs = x[..., :2]
@@ -125,10 +136,7 @@ def test_the_sampler_recovers_a_known_mixture():
             log_std = torch.full((x.shape[0],), -6.0) - torch.log(t)
             return Mixture(means, -d, log_std)
 
-    mask = torch.zeros(16, 1, 1, encoding.ARGS, dtype=torch.bool)
-    mask[..., :2] = True
-    b = examples.Batch(torch.zeros(16, 3, 8, 8), torch.full((16, 1, 1), encoding.LINE), mask,
-                       torch.zeros(16, 1, dtype=torch.long), torch.zeros(16, 1, dtype=torch.long), torch.zeros(16, 1, 1, encoding.ARGS))
+    b = _points_batch(16)
     for order in (1, 2):
         x = flow.sample(Exact(), b, steps=8, substeps=4, order=order, shift=1.0, seed=0)[:, 0, 0, :2]
         nearest = torch.cdist(x, points).min(dim=1).values
@@ -140,12 +148,7 @@ def _gaussian_data_model(centre, spread):
     full = torch.zeros(encoding.ARGS)
     full[:len(centre)] = centre
 
-    class Exact(torch.nn.Module):
-        config = ModelConfig("table", "full", vocabulary=VOCAB)
-
-        def encode_image(self, images):
-            return None
-
+    class Exact(_ExactVelocity):
         def forward(self, batch, x, t, image_tokens=None):
             tt = t.view(-1, 1, 1, 1)
             precision = 1.0 / spread ** 2 + (1.0 - tt) ** 2 / tt ** 2
@@ -155,14 +158,6 @@ def _gaussian_data_model(centre, spread):
             return Mixture(means, torch.zeros(*x.shape[:3], 1), log_std)
 
     return Exact()
-
-
-def _points_batch(n):
-    mask = torch.zeros(n, 1, 1, encoding.ARGS, dtype=torch.bool)
-    mask[..., :2] = True
-    return examples.Batch(torch.zeros(n, 3, 8, 8), torch.full((n, 1, 1), encoding.LINE), mask,
-                          torch.zeros(n, 1, dtype=torch.long), torch.zeros(n, 1, dtype=torch.long),
-                          torch.zeros(n, 1, 1, encoding.ARGS))
 
 
 def test_temperature_scales_the_spread_of_the_samples_around_the_same_centre():
