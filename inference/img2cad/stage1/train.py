@@ -3,7 +3,7 @@
 Every view of every train-split object is one example (view 0 is frontal, the others
 arbitrary). Teacher-forced cross-entropy over the structure tokens, AdamW with warm-up
 and cosine decay, light photometric and shift augmentation. Precision "auto" is fp32: on
-this project's CPUs (no bf16 instructions) bf16 autocast made a 128-px step 1.6x slower
+this project's CPUs (no bf16 instructions) bf16 autocast made a step 1.6-1.9x slower
 (docs/benchmarks.md). `init` starts from trained weights (the image position grid resized
 when the image size changes), so a model can be carried to larger images or new data.
 Every `eval_every` steps the model decodes (greedy, grammar-constrained) a fixed subset
