@@ -67,7 +67,8 @@ def format_report(report):
     def f(v, fmt="%.4f"):
         return "n/a" if v is None else fmt % v
 
-    return ("%s %s (%s, guidance %s, temperature %g, %d objects, %d samples, %d steps): CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
+    return ("%s %s (%s, guidance %s, temperature %g, %d objects, %d samples, %d steps): "
+            "CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
             "(ground truth %s)  median %.2f s/object" % (
                 report["category"], report["split"], report["variant"], report["guidance"], report["temperature"],
                 report["objects"],

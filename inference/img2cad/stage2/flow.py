@@ -12,9 +12,10 @@ the model's config and the sampler uses the same one (the official code trains w
 and samples with 1.0).
 
 Sampler: from the starting noise scaled by a temperature, Euler steps on the shifted noise grid
-with substeps; substep 0 uses the mixture's mean, later substeps the closed-form x0 posterior of the same mixture at the new state
-(no network call); order 2 moves every mixture mean by the multistep correction built from
-the previous step's mixture carried to the current state. Masked entries stay 0.
+with substeps; substep 0 uses the mixture's mean, later substeps the closed-form x0 posterior of
+the same mixture at the new state (no network call); order 2 moves every mixture mean by the
+multistep correction built from the previous step's mixture carried to the current state.
+Masked entries stay 0.
 """
 
 import math
