@@ -17,6 +17,7 @@ CATEGORIES = ("auto",) + program.CATEGORIES
 IMAGE_FILTER = "Images (*.jpg *.jpeg *.png *.webp *.bmp *.tif *.tiff)"
 PREVIEW_SIDE = 200  # px: the panel sits in the narrow combo view
 THUMBNAIL_SIZE = QtCore.QSize(96, 72)
+DEFAULT_VARIETY = 0.25  # the server's default sampling temperature (img2cad.stage2.TEMPERATURE)
 STATUS_TIMEOUT = 1.0  # s: the status check runs on the GUI thread, so it must be quick
 
 
@@ -99,11 +100,18 @@ class ImageToCADPanel:
         self.candidates.setValue(3)
         self.guidance = QtGui.QCheckBox("symmetry guidance")
         self.guidance.setChecked(True)
+        self.variety = QtGui.QDoubleSpinBox()
+        self.variety.setRange(0.0, 2.0)
+        self.variety.setSingleStep(0.05)
+        self.variety.setValue(DEFAULT_VARIETY)
+        self.variety.setToolTip("Sampling temperature: 0 gives the most typical model (the same on every run), "
+                                "1 the model's full spread; higher values make candidates differ more.")
         self.known = QtGui.QLineEdit()
         self.known.setPlaceholderText("optional, e.g. seat height 450 mm")
         form.addRow("Category", self.category)
         form.addRow("Candidates", self.candidates)
         form.addRow("", self.guidance)
+        form.addRow("Variety", self.variety)
         form.addRow("Known dimension", self.known)
         return group
 
@@ -199,7 +207,8 @@ class ImageToCADPanel:
     def params(self):
         params = {"image": os.path.abspath(self.image_edit.text()), "name": os.path.basename(self.image_edit.text()),
                   "category": self.category.currentText(), "candidates": self.candidates.value(),
-                  "guidance": self.guidance.isChecked(), "formats": ["thumbnail", "overlay"]}
+                  "guidance": self.guidance.isChecked(), "temperature": round(self.variety.value(), 2),
+                  "formats": ["thumbnail", "overlay"]}
         if self.known.text().strip():
             params["known_dimension"] = self.known.text().strip()
         return params

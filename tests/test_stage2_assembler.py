@@ -96,8 +96,7 @@ def test_missing_foreign_and_mismatched_weights_are_clear_errors(tmp_path):
     open(stem + ".json", "w").write(json.dumps(meta))
     with pytest.raises(weights.WeightsError, match="config hash"):
         load_assembler(stem, "table")
-    meta["config_hash"] = weights.config_hash(ModelConfig.from_dict(meta["model"]),
-                                              encoding.Standardiser.from_dict(meta["standardiser"]), meta["shift"])
+    meta["config_hash"] = weights.config_hash(meta["model"], meta["standardiser"], meta["shift"])
     open(stem + ".json", "w").write(json.dumps(meta))
     with pytest.raises(weights.WeightsError, match="tensors belong to config"):
         load_assembler(stem, "table")

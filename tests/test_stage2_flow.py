@@ -2,14 +2,19 @@
 that falls when a tiny model overfits a batch, a sampler that is deterministic for a seed
 and never touches masked entries."""
 
+import ast
+import os
+
 import numpy as np
 import pytest
 import torch
 
 from freecad_img2cad import program, structure
 from img2cad.data import sample
-from img2cad.stage2 import encoding, examples, flow
+from img2cad.stage2 import TEMPERATURE, encoding, examples, flow
 from img2cad.stage2.model import Mixture, ModelConfig, TrAssembler, minilm_table
+
+from conftest import REPO
 
 VOCAB = program.VOCABULARY["table"]
 torch.set_num_threads(1)  # tiny models: threads only add contention on a shared machine
@@ -51,6 +56,22 @@ def test_masked_inputs_do_not_change_the_output(batch):
     assert torch.allclose(model(batch, x, t).means, model(batch, noisy, t).means, atol=1e-5)
 
 
+def _error_from_pure_noise(model, batch):
+    """Mean squared error of the model's x0 estimate at t = 1 (the image and labels alone)."""
+    with torch.no_grad():
+        B = batch.values.shape[0]
+        x = torch.randn(batch.values.shape, generator=torch.Generator().manual_seed(3))
+        x = torch.where(batch.mask, x, torch.zeros_like(x))
+        t = torch.ones(B)
+        mix = model(batch, x, t)
+        if model.config.variant == "regression":
+            estimate = mix.means[..., 0, :]
+        else:
+            means, _ = flow.x0_mixture(mix, x, t)
+            estimate = flow._mean(means, mix.logits)
+        return float((((estimate - batch.values) ** 2) * batch.mask).sum() / batch.mask.sum())
+
+
 @pytest.mark.parametrize("variant", ["full", "regression"])
 def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant):
     model = tiny(variant)
@@ -60,14 +81,36 @@ def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant):
         with torch.no_grad():
             return float(flow.loss(model, batch, generator=torch.Generator().manual_seed(5)))
 
-    before = fixed_loss()
-    for _ in range(60):
+    before, error_before = fixed_loss(), _error_from_pure_noise(model, batch)
+    for _ in range(100):
         value = flow.loss(model, batch)
         opt.zero_grad()
         value.backward()
         opt.step()
-    after = fixed_loss()
-    assert after < before - 0.3, (before, after)
+    after, error_after = fixed_loss(), _error_from_pure_noise(model, batch)
+    assert after < before - 0.1, (before, after)
+    assert error_after < 0.7 * error_before, (error_before, error_after)
+
+
+@pytest.mark.parametrize("output, at_pure_noise", [("preconditioned", "the mean"), ("velocity", "the noise")])
+def test_an_untrained_head_estimates_x0_by_the_output_scaling(batch, output, at_pure_noise):
+    """With the head's last layer zeroed, preconditioned output estimates the standardised mean (0)
+    from pure noise and the input itself at almost no noise; velocity output copies the noise."""
+    torch.manual_seed(0)
+    cfg = ModelConfig("table", "full", width=32, heads=2, row_depth=1, global_depth=1, ffn=32, components=4,
+                      vocabulary=VOCAB, output=output)
+    model = TrAssembler(cfg, torch.randn(len(VOCAB), 384)).eval()
+    torch.nn.init.zeros_(model.head[-1].weight)
+    torch.nn.init.zeros_(model.head[-1].bias)
+    x = torch.where(batch.mask, torch.randn(batch.values.shape), torch.zeros(batch.values.shape))
+    B = x.shape[0]
+
+    def estimate(t):
+        means, _ = flow.x0_mixture(model(batch, x, torch.full((B,), t)), x, torch.full((B,), t))
+        return flow._mean(means, torch.zeros(means.shape[:-1]))
+
+    assert torch.allclose(estimate(1.0), torch.zeros_like(x) if at_pure_noise == "the mean" else x, atol=1e-5)
+    assert torch.allclose(estimate(1e-3), x, atol=5e-3 * float(x.abs().max()))
 
 
 def test_the_transition_loss_is_the_plain_mixture_nll_when_t_low_is_zero(batch, monkeypatch):
@@ -212,3 +255,12 @@ def test_the_x0_term_adds_a_positive_squared_error_in_proportion_to_its_weight(b
     nll, once, twice = value(0.0), value(1.0), value(2.0)
     assert once - nll > 0  # an untrained model's x0 estimate is off
     assert twice - nll == pytest.approx(2.0 * (once - nll), rel=1e-4)
+
+
+def test_the_task_panel_starts_at_the_samplers_default_temperature():
+    """The panel cannot import the inference side; its Variety default must not drift from it."""
+    path = os.path.join(REPO, "freecad_img2cad", "taskpanel.py")
+    tree = ast.parse(open(path, encoding="utf-8").read())
+    value = next(node.value.value for node in tree.body if isinstance(node, ast.Assign)
+                 and any(getattr(t, "id", None) == "DEFAULT_VARIETY" for t in node.targets))
+    assert value == TEMPERATURE

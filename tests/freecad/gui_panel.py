@@ -78,6 +78,7 @@ def run():
     check(panel.preview.pixmap() is not None and not panel.preview.pixmap().isNull(), "the photo is previewed")
     panel.category.setCurrentText("chair")
     panel.candidates.setValue(2)
+    check(panel.params()["temperature"] == taskpanel.DEFAULT_VARIETY, "the request carries the Variety setting")
     started = time.monotonic()
     panel.start()
     check(panel.busy() and not panel.predict_button.isEnabled(), "the request runs in a worker thread")

@@ -8,6 +8,16 @@ image cross-attention) lets parts agree (leg length vs seat height); each row's 
 decoded from its row feature plus its part's global feature. Ablation switches:
 `flat` (one transformer over all rows of the object), `nosem` (no label embedding),
 `regression` (one deterministic value per argument instead of the flow head).
+
+Output scaling (`output`): "preconditioned" (the default) reads the head's values as x0 means
+through a skip connection, x0_k = c_skip(t)·x_t + c_out(t)·F_k with c_skip = (1 − t)/d²,
+c_out = t/d, d² = (1 − t)² + t² (EDM's preconditioning for unit-variance data on this noise
+path), and hands the loss and the sampler the equivalent velocity means (x_t − x0_k)/t. Why:
+read as velocity means ("velocity", the first shipped weights), at high noise the head has to
+reproduce the noise in its input exactly to leave a good x0 — a tiny network does that badly,
+so its estimate from pure noise scored CD 0.239 on val chairs against the same network trained
+as a regression head's 0.150. Preconditioned, at t = 1 the head predicts x0 itself and at t → 0
+it only corrects x_t.
 """
 
 import math
@@ -21,6 +31,7 @@ from . import encoding
 from .encoders import make_encoder
 
 VARIANTS = ("full", "flat", "nosem", "regression")
+OUTPUTS = ("preconditioned", "velocity")
 SEMANTIC_WIDTH = 384  # all-MiniLM-L6-v2
 
 
@@ -37,10 +48,13 @@ class ModelConfig:
     image_encoder: str = "cnn"
     image_folder: str = ""  # dinov2 only
     vocabulary: tuple = field(default_factory=tuple)
+    output: str = "preconditioned"  # flow head's values: see the module docstring
 
     def __post_init__(self):
         if self.variant not in VARIANTS:
             raise ValueError("unknown variant %r (expected one of: %s)" % (self.variant, ", ".join(VARIANTS)))
+        if self.output not in OUTPUTS:
+            raise ValueError("unknown output %r (expected one of: %s)" % (self.output, ", ".join(OUTPUTS)))
 
     def to_dict(self):
         d = asdict(self)
@@ -51,6 +65,7 @@ class ModelConfig:
     def from_dict(cls, d):
         d = dict(d)
         d["vocabulary"] = tuple(d.get("vocabulary", ()))
+        d.setdefault("output", "velocity")  # weights written before the field existed
         return cls(**d)
 
 
@@ -185,7 +200,13 @@ class TrAssembler(nn.Module):
         out = self.head(torch.cat([h, g], dim=-1)).float()
         k = self.components
         out = out.reshape(B, P, R, k, A + 1)
-        return Mixture(out[..., :A], out[..., A], self.log_std(temb.detach()).float().squeeze(-1))
+        means = out[..., :A]
+        if self.config.output == "preconditioned" and self.config.variant != "regression":
+            tt = t.float().view(B, 1, 1, 1, 1)
+            d2 = (1.0 - tt) ** 2 + tt * tt
+            # velocity of x0_k = c_skip·x + c_out·F: (x − x0_k)/t = (2t − 1)/d²·x − F/d
+            means = (2.0 * tt - 1.0) / d2 * x.float()[..., None, :] - means * torch.rsqrt(d2)
+        return Mixture(means, out[..., A], self.log_std(temb.detach()).float().squeeze(-1))
 
     def weights(self):
         """The state dict to ship: a frozen DINOv2 backbone is left out (it comes from its folder)."""

@@ -20,9 +20,9 @@ VERSION = 1
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
 
 
-def config_hash(config, standardiser, shift):
-    text = json.dumps({"model": config.to_dict(), "standardiser": standardiser.to_dict(), "shift": shift},
-                      sort_keys=True)
+def config_hash(model, standardiser, shift):
+    """Hash of the metadata as written (dicts), so files that predate a config field stay valid."""
+    text = json.dumps({"model": model, "standardiser": standardiser, "shift": shift}, sort_keys=True)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
 
@@ -34,7 +34,7 @@ def save(stem, model, standardiser, shift, extra):
     """Write both files atomically; returns the weights id (file name + config hash)."""
     from safetensors.torch import save_file
 
-    digest = config_hash(model.config, standardiser, shift)
+    digest = config_hash(model.config.to_dict(), standardiser.to_dict(), shift)
     meta = {"format": FORMAT, "version": VERSION, "model": model.config.to_dict(),
             "standardiser": standardiser.to_dict(), "shift": shift, "config_hash": digest, **extra}
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.weights().items()}
@@ -66,7 +66,7 @@ def load(stem, category=None):
         raise WeightsError(meta_path, "malformed metadata (%s)" % e) from None
     if category is not None and config.category != category:
         raise WeightsError(meta_path, "weights are for category %s, not %s" % (config.category, category))
-    digest = config_hash(config, standardiser, shift)
+    digest = config_hash(meta["model"], meta["standardiser"], meta["shift"])
     if digest != meta.get("config_hash"):
         raise WeightsError(meta_path, "config hash %s does not match its contents (%s)" % (meta.get("config_hash"), digest))
     state, header = read_tensors(tensor_path)
