@@ -11,3 +11,6 @@ weights (weight files), examples (data -> batches), train, evaluate, commands (C
 # it without importing torch. Chosen on val chairs (docs/benchmarks.md): CD 0.2444 at 1, 0.2074
 # at 0.5, 0.2025 at 0.25, 0.2008 at 0; 0.25 keeps several candidates of one image distinct.
 TEMPERATURE = 0.25
+
+# How a flow head's values are read (model.py): the first is the default for new weights.
+OUTPUTS = ("preconditioned", "velocity")

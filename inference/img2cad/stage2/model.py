@@ -27,11 +27,10 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from . import encoding
+from . import OUTPUTS, encoding
 from .encoders import make_encoder
 
 VARIANTS = ("full", "flat", "nosem", "regression")
-OUTPUTS = ("preconditioned", "velocity")
 SEMANTIC_WIDTH = 384  # all-MiniLM-L6-v2
 
 
@@ -48,7 +47,7 @@ class ModelConfig:
     image_encoder: str = "cnn"
     image_folder: str = ""  # dinov2 only
     vocabulary: tuple = field(default_factory=tuple)
-    output: str = "preconditioned"  # flow head's values: see the module docstring
+    output: str = OUTPUTS[0]  # flow head's values: see the module docstring
 
     def __post_init__(self):
         if self.variant not in VARIANTS:

@@ -21,7 +21,7 @@ import torch
 
 from freecad_img2cad import files, program
 
-from . import encoding, examples, flow, weights
+from . import OUTPUTS, encoding, examples, flow, weights
 from .model import ModelConfig, TrAssembler, minilm_table
 
 LOG_FILE = "train.log"
@@ -45,6 +45,8 @@ class TrainConfig:
     clip: float = 1.0
     variant: str = "full"
     x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
+    pure_noise: float = 0.0  # share of each batch trained at t = 1 (flow.loss)
+    output: str = OUTPUTS[0]  # how the flow head's values are read (model.py)
     val_every: int = 200
     image_encoder: str = "cnn"
     image_folder: str = ""
@@ -81,12 +83,14 @@ def train(cfg, log=print):
     examples.check_category(cfg.category)
     if cfg.steps < 1 or cfg.batch < 1 or cfg.val_every < 1 or not cfg.lr > 0:
         raise ValueError("--steps, --batch and --val-every must be positive and --lr above 0")
+    if not 0.0 <= cfg.pure_noise <= 1.0:
+        raise ValueError("--pure-noise must be between 0 and 1, not %g" % cfg.pure_noise)
     world, rank, device = _distributed()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed + rank)
-    model_cfg = ModelConfig(cfg.category, cfg.variant, image_encoder=cfg.image_encoder,
-                            image_folder=cfg.image_folder, vocabulary=program.VOCABULARY[cfg.category])
+    model_cfg = ModelConfig(cfg.category, cfg.variant, image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
+                            vocabulary=program.VOCABULARY[cfg.category], output=cfg.output)
     size = 224 if cfg.image_encoder == "dinov2" else 128
     train_set = examples.load_split(cfg.data, "train", cfg.category, size)
     val_set = examples.load_split(cfg.data, "val", cfg.category, size)
@@ -119,7 +123,7 @@ def train(cfg, log=print):
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
                           "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
-                          "seed": cfg.seed, "world_size": world}}
+                          "pure_noise": cfg.pure_noise, "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -127,7 +131,8 @@ def train(cfg, log=print):
         batch = examples.batch_of([train_set[i] for i in pick], standardiser)
         batch = batch._replace(images=examples.augment(batch.images, rng)).to(device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight)
+            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight,
+                              pure_noise=cfg.pure_noise)
         opt.zero_grad(set_to_none=True)
         value.backward()
         for group in opt.param_groups:
@@ -139,7 +144,7 @@ def train(cfg, log=print):
         if rank == 0:
             _progress(step, cfg.steps, loss_value, time.time() - started, step - first)
         if step % cfg.val_every == 0 or step == cfg.steps:
-            val = validation_loss(model, val_batches, cfg.x0_weight)
+            val = validation_loss(model, val_batches, cfg.x0_weight, cfg.pure_noise)
             model.train()
             improved = val < best
             best = min(best, val)
@@ -179,13 +184,14 @@ class _Wrapped:
 
 
 @torch.no_grad()
-def validation_loss(model, batches, x0_weight=0.0):
+def validation_loss(model, batches, x0_weight=0.0, pure_noise=0.0):
     """Mean loss over fixed val batches with fixed noise: comparable from one call to the next."""
     model.eval()
     total = 0.0
     for k, batch in enumerate(batches):
         gen = torch.Generator(device=batch.values.device).manual_seed(1000 + k)
-        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen, x0_weight=x0_weight))
+        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen, x0_weight=x0_weight,
+                                pure_noise=pure_noise))
     return total / len(batches)
 
 
