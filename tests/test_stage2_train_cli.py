@@ -45,6 +45,28 @@ def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, ca
     assert r["objects"] == 1 and 0.0 <= r["occ"] <= 1.0 and r["gt_sym_chamfer"] is not None
 
 
+def test_regression_weights_start_a_flow_model(data, tmp_path, capsys):
+    from img2cad.stage2 import weights
+
+    base = ["train", "assembler", "--data", data, "--category", "table", "--batch", "2", "--val-every", "2",
+            "--threads", "1", "--steps", "2"]
+    regression = str(tmp_path / "regression")
+    assert _run(base + ["--out", regression, "--variant", "regression"]) == 0
+    stem = os.path.join(regression, "assembler")
+    flow_out = str(tmp_path / "flow")
+    assert _run(base + ["--out", flow_out, "--init", stem, "--lr", "1e-9"]) == 0
+    assert "init: weights of assembler@" in capsys.readouterr().out
+    source, _, _, _ = weights.load(stem)
+    started, _, _, meta = weights.load(os.path.join(flow_out, "assembler"))
+    assert meta["training"]["init"] == stem and started.config.output == "preconditioned"
+    for name in ("image.net.0.weight", "rows.blocks.0.attn.in_proj_weight", "label.0.weight"):
+        assert torch.allclose(source.state_dict()[name], started.state_dict()[name], atol=1e-6), name
+    components = started.state_dict()["head.2.bias"].reshape(started.config.components, -1)
+    assert torch.allclose(components, source.state_dict()["head.2.bias"].expand_as(components), atol=0.05)
+    assert _run(base + ["--out", str(tmp_path / "velocity"), "--init", stem, "--output", "velocity"]) == 1
+    assert "only start a flow model with --output preconditioned" in capsys.readouterr().err
+
+
 def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
     assert _run(["train", "assembler", "--data", str(tmp_path / "none"), "--category", "table",
                  "--out", str(tmp_path / "o")]) == 1

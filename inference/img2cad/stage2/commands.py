@@ -24,7 +24,7 @@ def train_main(args):
     cfg = train.TrainConfig(
         data=args.data, category=args.category, out=args.out, steps=args.steps, seed=args.seed, batch=args.batch,
         lr=args.lr, variant=args.variant, x0_weight=args.x0_weight, pure_noise=args.pure_noise, output=args.output,
-        val_every=args.val_every, image_encoder=args.image_encoder, image_folder=args.image_folder or "",
+        init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder, image_folder=args.image_folder or "",
         precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     try:
@@ -71,6 +71,9 @@ def add_train_parser(train_sub):
     a.add_argument("--output", choices=OUTPUTS, default=OUTPUTS[0],
                    help="flow variants: the head's values as preconditioned x0 means or as velocity means "
                         "(the first shipped weights)")
+    a.add_argument("--init", metavar="WEIGHTS",
+                   help="start from trained weights of the same shape (regression weights may start a "
+                        "preconditioned flow model)")
     a.add_argument("--val-every", type=int, default=200, metavar="N", help="validate (val split) every N steps")
     a.add_argument("--image-encoder", default="cnn", choices=("cnn", "dinov2"))
     a.add_argument("--image-folder", default=None, metavar="DIR", help="dinov2: local transformers folder")

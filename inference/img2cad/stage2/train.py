@@ -47,6 +47,7 @@ class TrainConfig:
     x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
     pure_noise: float = 0.0  # share of each batch trained at t = 1 (flow.loss)
     output: str = OUTPUTS[0]  # how the flow head's values are read (model.py)
+    init: str = ""  # start from these weights (initial_weights)
     val_every: int = 200
     image_encoder: str = "cnn"
     image_folder: str = ""
@@ -96,7 +97,10 @@ def train(cfg, log=print):
     val_set = examples.load_split(cfg.data, "val", cfg.category, size)
     standardiser = encoding.Standardiser.fit([(e.template, e.values) for e in train_set])
     table = minilm_table(model_cfg.vocabulary, cfg.category) if cfg.variant != "nosem" else None
-    model = TrAssembler(model_cfg, table).to(device)
+    model = TrAssembler(model_cfg, table)
+    if cfg.init:
+        standardiser = initial_weights(model, cfg.init, log)
+    model = model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng([cfg.seed, rank])
@@ -123,7 +127,7 @@ def train(cfg, log=print):
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
                           "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
-                          "pure_noise": cfg.pure_noise, "seed": cfg.seed, "world_size": world}}
+                          "pure_noise": cfg.pure_noise, "init": cfg.init, "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -161,6 +165,34 @@ def train(cfg, log=print):
                 sys.stderr.write("\n")
                 log("step %d: train %.4f val %.4f%s" % (step, loss_value, val, " (best)" if improved else ""))
     return best
+
+
+def initial_weights(model, stem, log=print):
+    """Copy trained weights of the same category and shape into `model`; returns their
+    standardiser, which the copied layers expect. Regression weights may start a flow model (its
+    output preconditioned): the single value is copied into every mixture component, with a little
+    noise so the components can part. Why: trained from scratch, the flow model's estimate from pure
+    noise stays far behind a regression head's (its image pathway learns slowly)."""
+    source, standardiser, _, meta = weights.load(stem, model.config.category)
+    config, own = source.config, model.config
+    if (config.width, config.heads, config.row_depth, config.global_depth, config.ffn, config.image_encoder) != (
+            own.width, own.heads, own.row_depth, own.global_depth, own.ffn, own.image_encoder) or (
+            (config.variant == "flat") != (own.variant == "flat")):
+        raise ValueError("%s: a %s model of width %d cannot start a %s model of width %d"
+                         % (stem, config.variant, config.width, own.variant, own.width))
+    if config.variant == "regression" and own.variant != "regression" and own.output != "preconditioned":
+        raise ValueError("%s: regression weights can only start a flow model with --output preconditioned" % stem)
+    state = source.weights()
+    target = model.weights()
+    head = "head.2."
+    for name in (head + "weight", head + "bias"):
+        if state[name].shape != target[name].shape:
+            k = target[name].shape[0] // state[name].shape[0]
+            tiled = state[name].repeat((k,) + (1,) * (state[name].dim() - 1))
+            state[name] = tiled + 1e-2 * tiled.std() * torch.randn(tiled.shape)
+    model.load_weights(state)
+    log("init: weights of %s" % meta["id"])
+    return standardiser
 
 
 def learning_rate(cfg, step):
