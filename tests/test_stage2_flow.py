@@ -113,20 +113,6 @@ def test_an_untrained_head_estimates_x0_by_the_output_scaling(batch, output, at_
     assert torch.allclose(estimate(1e-3), x, atol=5e-3 * float(x.abs().max()))
 
 
-def test_a_pure_noise_share_of_one_trains_every_sample_at_t_1(batch):
-    model = tiny()
-    seen = []
-
-    def recording(b, x, t, image_tokens=None):
-        seen.append(t.clone())
-        return model(b, x, t, image_tokens)
-
-    recording.config = model.config
-    flow.loss(recording, batch, generator=torch.Generator().manual_seed(0), pure_noise=1.0)
-    flow.loss(recording, batch, generator=torch.Generator().manual_seed(0))
-    assert torch.equal(seen[0], torch.ones_like(seen[0])) and bool((seen[1] < 1.0).all())
-
-
 def test_the_transition_loss_is_the_plain_mixture_nll_when_t_low_is_zero(batch, monkeypatch):
     """With TRANS_RATIO = 1 the bridge collapses to x_low = x0: the loss must equal the GM-NLL of x0."""
     model = tiny().eval()

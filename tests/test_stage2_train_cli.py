@@ -77,9 +77,6 @@ def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
     assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
                  str(tmp_path / "missing")]) == 1
     assert "assembler weights not found" in capsys.readouterr().err
-    assert _run(["train", "assembler", "--data", data, "--category", "table", "--out", str(tmp_path / "o"),
-                 "--pure-noise", "1.5", "--steps", "1"]) == 1
-    assert "--pure-noise must be between 0 and 1, not 1.5" in capsys.readouterr().err
 
 
 def test_the_learning_rate_warms_up_then_decays_to_a_tenth_at_the_last_step():

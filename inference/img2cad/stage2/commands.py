@@ -23,7 +23,7 @@ def train_main(args):
         return 1
     cfg = train.TrainConfig(
         data=args.data, category=args.category, out=args.out, steps=args.steps, seed=args.seed, batch=args.batch,
-        lr=args.lr, variant=args.variant, x0_weight=args.x0_weight, pure_noise=args.pure_noise, output=args.output,
+        lr=args.lr, variant=args.variant, x0_weight=args.x0_weight, output=args.output,
         init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder, image_folder=args.image_folder or "",
         precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
@@ -66,8 +66,6 @@ def add_train_parser(train_sub):
     a.add_argument("--variant", default="full", choices=("full", "flat", "nosem", "regression"))
     a.add_argument("--x0-weight", type=float, default=1.0, metavar="W",
                    help="flow variants: weight of the x0 squared-error term beside the GM-NLL (0: NLL only)")
-    a.add_argument("--pure-noise", type=float, default=0.0, metavar="P",
-                   help="flow variants: share of each batch trained at t = 1, pure noise (0 to 1)")
     a.add_argument("--output", choices=OUTPUTS, default=OUTPUTS[0],
                    help="flow variants: the head's values as preconditioned x0 means or as velocity means "
                         "(the first shipped weights)")

@@ -49,11 +49,9 @@ def _row_log_likelihood(target, means, log_std, logits, mask):
     return torch.logsumexp(component, dim=-1)
 
 
-def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight=0.0, pure_noise=0.0):
+def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight=0.0):
     """The masked GM-NLL transition loss (regression variant: masked MSE on x0), plus
-    `x0_weight` × the masked squared error of the mixture's mean x0 estimate. A share
-    `pure_noise` of the samples is drawn at t = 1, where the image and the labels alone carry
-    the estimate: the shifted time distribution puts only 11 % of them above t = 0.8.
+    `x0_weight` × the masked squared error of the mixture's mean x0 estimate.
 
     Why the extra term: with the NLL alone the mixture's x0 estimate at high noise — where the
     image has to carry the prediction — learns far slower than a regression head does (on chairs,
@@ -70,8 +68,6 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
         err = ((pred - x0) ** 2 * mask).sum(-1)
         return err[rows].mean()
     t = shifted(torch.rand(B, device=dev, generator=generator), shift).clamp(min=MIN_T)
-    if pure_noise:
-        t = torch.where(torch.rand(B, device=dev, generator=generator) < pure_noise, torch.ones_like(t), t)
     t_low = torch.clamp(torch.minimum((1.0 - TRANS_RATIO) * t, t - MIN_T), min=0.0)
     tv, lv = t.view(-1, 1, 1, 1), t_low.view(-1, 1, 1, 1)
     x_low = (1.0 - lv) * x0 + lv * torch.randn(x0.shape, device=dev, generator=generator)

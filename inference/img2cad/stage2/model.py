@@ -12,12 +12,12 @@ decoded from its row feature plus its part's global feature. Ablation switches:
 Output scaling (`output`): "preconditioned" (the default) reads the head's values as x0 means
 through a skip connection, x0_k = c_skip(t)·x_t + c_out(t)·F_k with c_skip = (1 − t)/d²,
 c_out = t/d, d² = (1 − t)² + t² (EDM's preconditioning for unit-variance data on this noise
-path), and hands the loss and the sampler the equivalent velocity means (x_t − x0_k)/t. Why:
-read as velocity means ("velocity", the first shipped weights), at high noise the head has to
-reproduce the noise in its input exactly to leave a good x0 — a tiny network does that badly,
-so its estimate from pure noise scored CD 0.239 on val chairs against the same network trained
-as a regression head's 0.150. Preconditioned, at t = 1 the head predicts x0 itself and at t → 0
-it only corrects x_t.
+path), and hands the loss and the sampler the equivalent velocity means (x_t − x0_k)/t;
+"velocity" reads them as velocity means (the first shipped weights). At t = 1 a preconditioned
+head predicts x0 itself, so trained regression weights can start a flow model
+(train.initial_weights) — that start, not the scaling alone, is what helps: trained from scratch
+the two scored val-chair CD 0.2231 (preconditioned) and 0.2025 (velocity), started from the
+regression head 0.1661 (docs/benchmarks.md).
 """
 
 import math

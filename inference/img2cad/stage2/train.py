@@ -45,7 +45,6 @@ class TrainConfig:
     clip: float = 1.0
     variant: str = "full"
     x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
-    pure_noise: float = 0.0  # share of each batch trained at t = 1 (flow.loss)
     output: str = OUTPUTS[0]  # how the flow head's values are read (model.py)
     init: str = ""  # start from these weights (initial_weights)
     val_every: int = 200
@@ -84,8 +83,6 @@ def train(cfg, log=print):
     examples.check_category(cfg.category)
     if cfg.steps < 1 or cfg.batch < 1 or cfg.val_every < 1 or not cfg.lr > 0:
         raise ValueError("--steps, --batch and --val-every must be positive and --lr above 0")
-    if not 0.0 <= cfg.pure_noise <= 1.0:
-        raise ValueError("--pure-noise must be between 0 and 1, not %g" % cfg.pure_noise)
     world, rank, device = _distributed()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -127,7 +124,7 @@ def train(cfg, log=print):
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
                           "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
-                          "pure_noise": cfg.pure_noise, "init": cfg.init, "seed": cfg.seed, "world_size": world}}
+                          "init": cfg.init, "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -135,8 +132,7 @@ def train(cfg, log=print):
         batch = examples.batch_of([train_set[i] for i in pick], standardiser)
         batch = batch._replace(images=examples.augment(batch.images, rng)).to(device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
-            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight,
-                              pure_noise=cfg.pure_noise)
+            value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight)
         opt.zero_grad(set_to_none=True)
         value.backward()
         for group in opt.param_groups:
@@ -148,7 +144,7 @@ def train(cfg, log=print):
         if rank == 0:
             _progress(step, cfg.steps, loss_value, time.time() - started, step - first)
         if step % cfg.val_every == 0 or step == cfg.steps:
-            val = validation_loss(model, val_batches, cfg.x0_weight, cfg.pure_noise)
+            val = validation_loss(model, val_batches, cfg.x0_weight)
             model.train()
             improved = val < best
             best = min(best, val)
@@ -216,14 +212,13 @@ class _Wrapped:
 
 
 @torch.no_grad()
-def validation_loss(model, batches, x0_weight=0.0, pure_noise=0.0):
+def validation_loss(model, batches, x0_weight=0.0):
     """Mean loss over fixed val batches with fixed noise: comparable from one call to the next."""
     model.eval()
     total = 0.0
     for k, batch in enumerate(batches):
         gen = torch.Generator(device=batch.values.device).manual_seed(1000 + k)
-        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen, x0_weight=x0_weight,
-                                pure_noise=pure_noise))
+        total += float(flow.loss(model, batch, flow.SHIFT, generator=gen, x0_weight=x0_weight))
     return total / len(batches)
 
 
