@@ -24,7 +24,8 @@ def train_main(args):
     cfg = train.TrainConfig(
         data=args.data, category=args.category, out=args.out, steps=args.steps, seed=args.seed, batch=args.batch,
         lr=args.lr, variant=args.variant, x0_weight=args.x0_weight, output=args.output,
-        init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder, image_folder=args.image_folder or "",
+        init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
+        image_folder=args.image_folder or "",
         precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     try:
