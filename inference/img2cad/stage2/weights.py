@@ -34,9 +34,10 @@ def save(stem, model, standardiser, shift, extra):
     """Write both files atomically; returns the weights id (file name + config hash)."""
     from safetensors.torch import save_file
 
-    digest = config_hash(model.config.to_dict(), standardiser.to_dict(), shift)
-    meta = {"format": FORMAT, "version": VERSION, "model": model.config.to_dict(),
-            "standardiser": standardiser.to_dict(), "shift": shift, "config_hash": digest, **extra}
+    config, table = model.config.to_dict(), standardiser.to_dict()
+    digest = config_hash(config, table, shift)
+    meta = {"format": FORMAT, "version": VERSION, "model": config, "standardiser": table, "shift": shift,
+            "config_hash": digest, **extra}
     tensors = {k: v.detach().cpu().contiguous() for k, v in model.weights().items()}
     with files.atomic_path(stem + ".safetensors") as tmp:
         save_file(tensors, tmp, metadata={"config_hash": digest})
