@@ -67,6 +67,26 @@ def test_regression_weights_start_a_flow_model(data, tmp_path, capsys):
     assert "only start a flow model with --output preconditioned" in capsys.readouterr().err
 
 
+def test_a_flat_regression_head_starts_only_the_flat_flow_model(data, tmp_path, capsys):
+    from img2cad.stage2 import weights
+
+    base = ["train", "assembler", "--data", data, "--category", "table", "--batch", "2", "--val-every", "2",
+            "--threads", "1", "--steps", "2"]
+    head = str(tmp_path / "flat-regression")
+    assert _run(base + ["--out", head, "--variant", "flat-regression"]) == 0
+    stem = os.path.join(head, "assembler")
+    source, _, _, _ = weights.load(stem)
+    assert source.config.flat and source.config.regression and source.parts is None and source.components == 1
+    assert _run(base + ["--out", str(tmp_path / "flat"), "--variant", "flat", "--init", stem]) == 0
+    started, _, _, _ = weights.load(os.path.join(str(tmp_path / "flat"), "assembler"))
+    assert started.config.flat and not started.config.regression and started.components == 16
+    assert _run(base + ["--out", str(tmp_path / "full"), "--init", stem]) == 1
+    assert "a flat-regression model of width 64 cannot start a full model" in capsys.readouterr().err
+    assert _run(base + ["--out", str(tmp_path / "back"), "--variant", "regression",
+                        "--init", os.path.join(str(tmp_path / "flat"), "assembler")]) == 1
+    assert "cannot start" in capsys.readouterr().err
+
+
 def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
     assert _run(["train", "assembler", "--data", str(tmp_path / "none"), "--category", "table",
                  "--out", str(tmp_path / "o")]) == 1

@@ -12,5 +12,9 @@ weights (weight files), examples (data -> batches), train, evaluate, commands (C
 # at 0.5, 0.2025 at 0.25, 0.2008 at 0; 0.25 keeps several candidates of one image distinct.
 TEMPERATURE = 0.25
 
+# The model's variants (model.py): the full model, the paper's ablations, and the regression heads
+# that start the flat and nosem flow models (train.initial_weights).
+VARIANTS = ("full", "flat", "nosem", "regression", "flat-regression", "nosem-regression")
+
 # How a flow head's values are read (model.py): the first is the default for new weights.
 OUTPUTS = ("preconditioned", "velocity")

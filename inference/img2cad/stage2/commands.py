@@ -5,7 +5,7 @@ import shlex
 import sys
 
 from .. import clitools
-from . import OUTPUTS, TEMPERATURE
+from . import OUTPUTS, TEMPERATURE, VARIANTS
 
 
 def _error(message):
@@ -64,7 +64,8 @@ def add_train_parser(train_sub):
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--batch", type=int, default=8)
     a.add_argument("--lr", type=float, default=3e-4)
-    a.add_argument("--variant", default="full", choices=("full", "flat", "nosem", "regression"))
+    a.add_argument("--variant", default="full", choices=VARIANTS,
+                   help="full, a paper ablation, or a regression head that starts one (--init)")
     a.add_argument("--x0-weight", type=float, default=1.0, metavar="W",
                    help="flow variants: weight of the x0 squared-error term beside the GM-NLL (0: NLL only)")
     a.add_argument("--output", choices=OUTPUTS, default=OUTPUTS[0],

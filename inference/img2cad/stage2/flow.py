@@ -63,7 +63,7 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
     rows = mask.any(-1)
     B = x0.shape[0]
     dev = x0.device
-    if model.config.variant == "regression":
+    if model.config.regression:
         pred = model(batch, torch.zeros_like(x0), torch.zeros(B, device=dev), image_tokens).means[..., 0, :]
         err = ((pred - x0) ** 2 * mask).sum(-1)
         return err[rows].mean()
@@ -133,7 +133,7 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     mask = batch.mask
     image_tokens = model.encode_image(batch.images)
     B = mask.shape[0]
-    if model.config.variant == "regression":
+    if model.config.regression:
         pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
                      image_tokens).means[..., 0, :]
         if guide is not None:

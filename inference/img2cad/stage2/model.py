@@ -7,7 +7,9 @@ label embedding and instance code are added; a global transformer over parts (ag
 image cross-attention) lets parts agree (leg length vs seat height); each row's output is
 decoded from its row feature plus its part's global feature. Ablation switches:
 `flat` (one transformer over all rows of the object), `nosem` (no label embedding),
-`regression` (one deterministic value per argument instead of the flow head).
+`regression` (one deterministic value per argument instead of the flow head); `flat-regression`
+and `nosem-regression` are the regression heads that start the flat and nosem flow models, so
+every ablation gets the full model's recipe (train.initial_weights).
 
 Output scaling (`output`): "preconditioned" (the default) reads the head's values as x0 means
 through a skip connection, x0_k = c_skip(t)·x_t + c_out(t)·F_k with c_skip = (1 − t)/d²,
@@ -27,10 +29,9 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from . import OUTPUTS, encoding
+from . import OUTPUTS, VARIANTS, encoding
 from .encoders import make_encoder
 
-VARIANTS = ("full", "flat", "nosem", "regression")
 SEMANTIC_WIDTH = 384  # all-MiniLM-L6-v2
 
 
@@ -54,6 +55,20 @@ class ModelConfig:
             raise ValueError("unknown variant %r (expected one of: %s)" % (self.variant, ", ".join(VARIANTS)))
         if self.output not in OUTPUTS:
             raise ValueError("unknown output %r (expected one of: %s)" % (self.output, ", ".join(OUTPUTS)))
+
+    @property
+    def regression(self):
+        """One deterministic value per argument instead of the flow head."""
+        return self.variant.endswith("regression")
+
+    @property
+    def flat(self):
+        return self.variant.startswith("flat")
+
+    @property
+    def semantic(self):
+        """Whether the part labels' embeddings are added."""
+        return not self.variant.startswith("nosem")
 
     def to_dict(self):
         d = asdict(self)
@@ -149,20 +164,20 @@ class TrAssembler(nn.Module):
             label_table = torch.zeros(n_labels, SEMANTIC_WIDTH)
         self.register_buffer("label_table", torch.as_tensor(label_table, dtype=torch.float32))
         self.label = nn.Sequential(nn.Linear(SEMANTIC_WIDTH, w), nn.SiLU(), nn.Linear(w, w)) \
-            if c.variant != "nosem" else None
-        if c.variant == "flat":
+            if c.semantic else None
+        if c.flat:
             self.rows = Stack(c.row_depth + c.global_depth, w, c.heads, c.ffn)
             self.parts = None
         else:
             self.rows = Stack(c.row_depth, w, c.heads, c.ffn)
             self.parts = Stack(c.global_depth, w, c.heads, c.ffn)
-        k = 1 if c.variant == "regression" else c.components
+        k = 1 if c.regression else c.components
         self.head = nn.Sequential(nn.Linear(2 * w, 2 * w), nn.SiLU(), nn.Linear(2 * w, k * (encoding.ARGS + 1)))
         self.log_std = nn.Sequential(nn.Linear(w, w), nn.SiLU(), nn.Linear(w, 1))
 
     @property
     def components(self):
-        return 1 if self.config.variant == "regression" else self.config.components
+        return 1 if self.config.regression else self.config.components
 
     def encode_image(self, images):
         return self.image(images)
@@ -200,7 +215,7 @@ class TrAssembler(nn.Module):
         k = self.components
         out = out.reshape(B, P, R, k, A + 1)
         means = out[..., :A]
-        if self.config.output == "preconditioned" and self.config.variant != "regression":
+        if self.config.output == "preconditioned" and not self.config.regression:
             tt = t.float().view(B, 1, 1, 1, 1)
             d2 = (1.0 - tt) ** 2 + tt * tt
             # velocity of x0_k = c_skip·x + c_out·F: (x − x0_k)/t = (2t − 1)/d²·x − F/d

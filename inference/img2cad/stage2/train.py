@@ -93,7 +93,7 @@ def train(cfg, log=print):
     train_set = examples.load_split(cfg.data, "train", cfg.category, size)
     val_set = examples.load_split(cfg.data, "val", cfg.category, size)
     standardiser = encoding.Standardiser.fit([(e.template, e.values) for e in train_set])
-    table = minilm_table(model_cfg.vocabulary, cfg.category) if cfg.variant != "nosem" else None
+    table = minilm_table(model_cfg.vocabulary, cfg.category) if model_cfg.semantic else None
     model = TrAssembler(model_cfg, table)
     if cfg.init:
         standardiser = initial_weights(model, cfg.init, log)
@@ -173,10 +173,12 @@ def initial_weights(model, stem, log=print):
     config, own = source.config, model.config
     if (config.width, config.heads, config.row_depth, config.global_depth, config.ffn, config.image_encoder) != (
             own.width, own.heads, own.row_depth, own.global_depth, own.ffn, own.image_encoder) or (
-            (config.variant == "flat") != (own.variant == "flat")):
+            config.flat, config.semantic) != (own.flat, own.semantic):
         raise ValueError("%s: a %s model of width %d cannot start a %s model of width %d"
                          % (stem, config.variant, config.width, own.variant, own.width))
-    if config.variant == "regression" and own.variant != "regression" and own.output != "preconditioned":
+    if own.regression and not config.regression:
+        raise ValueError("%s: flow weights cannot start a regression head" % stem)
+    if config.regression and not own.regression and own.output != "preconditioned":
         raise ValueError("%s: regression weights can only start a flow model with --output preconditioned" % stem)
     state = source.weights()
     target = model.weights()
