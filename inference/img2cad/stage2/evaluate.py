@@ -2,7 +2,8 @@
 mesh), OCC (share of objects with a valid solid), #SCC and SymChamfer, plus sampling time.
 
 Every object gets `samples` draws; the first returned program is scored (the sampler never
-sees the ground truth beyond the structure). CD, #SCC and SymChamfer are means over the
+sees the ground truth beyond the structure); an object whose program does not mesh counts
+against OCC, with the reason in its row. CD, #SCC and SymChamfer are means over the
 objects that produced a solid, so they are always reported with OCC; the scores are the
 benchmark's (benchmark/scoring.py), so they match `img2cad evaluate`'s img2cad-gt row.
 """
@@ -13,7 +14,7 @@ import time
 
 import numpy as np
 
-from freecad_img2cad import files, structure
+from freecad_img2cad import files, program, structure
 
 from ..benchmark import scoring
 from . import TEMPERATURE, examples
@@ -39,10 +40,15 @@ def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32
                                  temperature=temperature)
         seconds.append(time.perf_counter() - start)
         ref_mesh, _ = r.mesh()
-        row = {"id": r.id, "symmetry": struct.symmetry, "ok": bool(progs), "seconds": round(seconds[-1], 3),
+        row = {"id": r.id, "symmetry": struct.symmetry, "ok": False, "seconds": round(seconds[-1], 3),
                "gt_sym_chamfer": scoring.sym_chamfer_lr(ref_mesh)}
-        if progs:
-            row.update(scoring.shape_scores(scoring.mesh_of(progs[0]).mesh, ref_mesh))
+        if not progs:
+            row["error"] = "no valid sample"
+        else:
+            try:
+                row.update(scoring.shape_scores(scoring.mesh_of(progs[0]).mesh, ref_mesh), ok=True)
+            except (program.ProgramError, ValueError) as e:  # built, but OCCT could not mesh it
+                row["error"] = str(e)
         rows.append(row)
     ok = [r for r in rows if r["ok"]]
     return {
