@@ -117,8 +117,8 @@ def test_guidance_makes_a_hand_made_asymmetric_program_more_symmetric():
     loss = guidance.SymmetryLoss(s)
     before = float(loss(guide.millimetres(z)))
     moved = z
-    for _ in range(10):  # ten guided steps of a trajectory that stands still
-        delta = guide(moved, torch.tensor([0.1]))
+    for _ in range(5):  # the five guided steps of a 32-step sampling, on a trajectory that stands still
+        delta = guide(moved, torch.tensor([0.05]))
         assert delta.abs().max() <= guidance.MAX_MOVE + 1e-6 and (delta[0][~guide.mask] == 0).all()
         moved = moved + delta
     after = float(loss(guide.millimetres(moved)))
@@ -163,8 +163,8 @@ def test_rotational_guidance_turns_a_misplaced_leg_back():
     z = torch.tensor(st.forward(t, encoding.encode(prog)))[None]
     loss = guidance.SymmetryLoss(s)
     before = float(loss(guide.millimetres(z)))
-    for _ in range(10):
-        z = z + guide(z, torch.tensor([0.1]))
+    for _ in range(5):  # the guided steps of a 32-step sampling
+        z = z + guide(z, torch.tensor([0.05]))
     assert float(loss(guide.millimetres(z))) < 0.5 * before
     x, y = encoding.Standardiser.inverse(st, t, z[0].numpy())[1, 0, 0:2]
     assert abs(math.atan2(y, x)) < 0.4 - 0.15  # leg 0 came back towards angle 0
