@@ -38,10 +38,11 @@ CIRCLE_WALL_POINTS = 8  # wall points per circle for the query points
 QUERY_POINTS = 256
 REFLECTION_NORMALS = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))  # the box's horizontal axes
 ROTATION_AXES = ((0.0, 0.0, 1.0),)  # the floor's normal
-START_SIGMA = 0.1  # guide only the last steps (5 of 32), where the estimate has a shape. Val chairs,
-# full weights of 2026-12-16 late, CD / SymChamfer without guidance 0.1422 / 0.0959: from 0.2 at rate
-# 0.5 (the previous setting) 0.1475 / 0.0813, at 0.25 0.1445 / 0.0806; from 0.1 at 0.25 0.1421 / 0.0837
-RATE = 0.25  # share of the linearised loss one guided step removes
+START_SIGMA = 0.1  # guide only the last steps (5 of 32), where the estimate has a shape
+RATE = 0.1  # share of the linearised loss one guided step removes. Val chairs / tables (full weights of
+# 2026-12-16 late), CD / SymChamfer: unguided 0.1422 / 0.0959, 0.2095 / 0.1428; the previous setting
+# (σ ≤ 0.2, rate 0.5) chairs 0.1475 / 0.0813; σ ≤ 0.1 at rate 0.25 0.1421 / 0.0837, 0.2131 / 0.1315;
+# σ ≤ 0.1 at rate 0.1 0.1422 / 0.0869, 0.2064 / 0.1329: the symmetry gain without the CD cost
 MAX_MOVE = 0.3  # most a guided step moves one number, in standardised units
 FINAL_ITERATIONS = 4  # guided steps of a call at σ = 0: the regression head's only call
 MOVED_COLUMNS = (0, 1, 2, 9, 10)  # of ext rows: origin and distances (see Guide)
