@@ -45,11 +45,16 @@ def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, ca
     assert r["objects"] == 1 and 0.0 <= r["occ"] <= 1.0 and r["gt_sym_chamfer"] is not None
 
 
+def _two_steps(data):
+    """A two-step table training command, without --out."""
+    return ["train", "assembler", "--data", data, "--category", "table", "--batch", "2", "--val-every", "2",
+            "--threads", "1", "--steps", "2"]
+
+
 def test_regression_weights_start_a_flow_model(data, tmp_path, capsys):
     from img2cad.stage2 import weights
 
-    base = ["train", "assembler", "--data", data, "--category", "table", "--batch", "2", "--val-every", "2",
-            "--threads", "1", "--steps", "2"]
+    base = _two_steps(data)
     regression = str(tmp_path / "regression")
     assert _run(base + ["--out", regression, "--variant", "regression"]) == 0
     stem = os.path.join(regression, "assembler")
@@ -70,8 +75,7 @@ def test_regression_weights_start_a_flow_model(data, tmp_path, capsys):
 def test_a_flat_regression_head_starts_only_the_flat_flow_model(data, tmp_path, capsys):
     from img2cad.stage2 import weights
 
-    base = ["train", "assembler", "--data", data, "--category", "table", "--batch", "2", "--val-every", "2",
-            "--threads", "1", "--steps", "2"]
+    base = _two_steps(data)
     head = str(tmp_path / "flat-regression")
     assert _run(base + ["--out", head, "--variant", "flat-regression"]) == 0
     stem = os.path.join(head, "assembler")
