@@ -39,8 +39,13 @@ def test_training_writes_selected_weights_and_a_reproducible_record(trained):
 
 def test_resume_continues_from_the_checkpoint(trained, capfd):
     root, out = trained
+    weights = str(out / "structure-builtin.safetensors")
+    before = predictor.BuiltinPredictor(weights).id
     assert run(["train", "structure", "--data", str(root / "data"), "--out", str(out), "--steps", "14",
                 "--eval-every", "7", "--resume"] + TINY) == 0
+    # same config, new tensors: the weights id must tell the two apart
+    after = predictor.BuiltinPredictor(weights).id
+    assert before.startswith("structure-builtin@") and after != before
     err = capfd.readouterr().err
     assert "resumed from" in err and "at step 12" in err and "step 14/14" in err
     assert torch.load(out / "checkpoint.pt", weights_only=False)["step"] == 14

@@ -37,8 +37,9 @@ def _save(tmp_path, variant, prog, zero_head):
         torch.nn.init.zeros_(model.head[-1].bias)
     t = encoding.template(structure.structure_of(prog))
     st = encoding.Standardiser.fit([(t, encoding.encode(prog))])
+    tmp_path.mkdir(parents=True, exist_ok=True)
     stem = str(tmp_path / ("assembler-" + variant))
-    weights.save(stem, model, st, 0.5, {"training": {"command": "test"}})
+    assert weights.save(stem, model, st, 0.5, {"training": {"command": "test"}}) == load_assembler(stem).meta["id"]
     return stem
 
 
@@ -83,6 +84,18 @@ def test_flow_weights_round_trip_and_sample_deterministically(tmp_path):
     pa = a.sample(IMAGE, s, n=2, steps=3, guidance=False, seed=4)
     pb = b.sample(IMAGE, s, n=2, steps=3, guidance=False, seed=4)
     assert [program.dumps(p) for p in pa] == [program.dumps(p) for p in pb]
+
+
+def test_the_weights_id_changes_with_the_tensors_not_only_the_config(tmp_path):
+    """Retraining with an unchanged config must give a new id, or reports cannot tell the runs apart."""
+    prog = _round_table()
+    first = _save(tmp_path / "a", "full", prog, zero_head=False)
+    retrained = _save(tmp_path / "b", "full", prog, zero_head=True)
+    meta_first, meta_retrained = (json.loads(open(s + ".json").read()) for s in (first, retrained))
+    assert meta_first["config_hash"] == meta_retrained["config_hash"]
+    id_first, id_retrained = load_assembler(first).meta["id"], load_assembler(retrained).meta["id"]
+    assert id_first.startswith("assembler-full@") and id_first != id_retrained
+    assert load_assembler(first).meta["id"] == id_first
 
 
 def test_missing_foreign_and_mismatched_weights_are_clear_errors(tmp_path):

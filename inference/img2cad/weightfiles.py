@@ -6,6 +6,7 @@ gives the same kind of error — a `WeightsError` naming the file and the cause 
 model it belongs to.
 """
 
+import hashlib
 import json
 import os
 
@@ -45,3 +46,13 @@ def read_tensors(tensor_path):
         return load_file(tensor_path), header
     except (SafetensorError, OSError, ValueError) as e:
         raise WeightsError(tensor_path, "unreadable safetensors file (%s)" % e) from None
+
+
+def weights_id(name, config_hash, tensor_path):
+    """`name@digest`, the digest covering the config hash and the tensor file's bytes: retrained
+    weights of an unchanged config get a new id, so reports and programs can tell them apart."""
+    digest = hashlib.sha256(config_hash.encode("utf-8"))
+    with open(tensor_path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return "%s@%s" % (name, digest.hexdigest()[:16])

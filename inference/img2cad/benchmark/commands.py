@@ -138,8 +138,7 @@ def _load_weights(plan, models, categories):
     ids = {}
     stage2 = [m for m in plan.methods if m in methods.ASSEMBLED]
     if (plan.structure == "predicted" and set(stage2) - {"img2cad-gt"}) or "retrieval" in plan.methods:
-        cfg = models.predictor.config
-        ids["structure"] = "%s@%s" % (os.path.basename(models.predictor.path), cfg.get("config_hash"))
+        ids["structure"] = models.predictor.id
     for c in categories:
         if any(m not in methods.ABLATIONS for m in stage2):
             ids["assembler-" + c] = models.assembler(c).meta["id"]

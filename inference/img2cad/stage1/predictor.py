@@ -16,7 +16,7 @@ import numpy as np
 from freecad_img2cad import program
 from freecad_img2cad.structure import Structure
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors
+from ..weightfiles import WeightsError, read_metadata, read_tensors, weights_id
 from . import tokens
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
@@ -212,6 +212,7 @@ class BuiltinPredictor(StructurePredictor):
 
         self.path = path or DEFAULT_WEIGHTS
         self.model, self.config, self.vocab, self.limits = load_model(self.path)
+        self.id = weights_id(os.path.basename(config_path(self.path))[:-len(".json")], self.config["config_hash"], self.path)
         self.beam_width = beam_width
         if threads:
             torch.set_num_threads(threads)

@@ -11,7 +11,7 @@ import os
 
 from freecad_img2cad import files
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors
+from ..weightfiles import WeightsError, read_metadata, read_tensors, weights_id
 from . import encoding
 from .model import ModelConfig, TrAssembler
 
@@ -31,7 +31,7 @@ def default_stem(category):
 
 
 def save(stem, model, standardiser, shift, extra):
-    """Write both files atomically; returns the weights id (file name + config hash)."""
+    """Write both files atomically; returns the weights id (`weightfiles.weights_id`)."""
     from safetensors.torch import save_file
 
     config, table = model.config.to_dict(), standardiser.to_dict()
@@ -42,11 +42,7 @@ def save(stem, model, standardiser, shift, extra):
     with files.atomic_path(stem + ".safetensors") as tmp:
         save_file(tensors, tmp, metadata={"config_hash": digest})
     files.write_text(stem + ".json", json.dumps(meta, indent=1) + "\n")
-    return weights_id(stem, digest)
-
-
-def weights_id(stem, digest):
-    return "%s@%s" % (os.path.basename(stem), digest)
+    return weights_id(os.path.basename(stem), digest, stem + ".safetensors")
 
 
 def load(stem, category=None):
@@ -80,5 +76,5 @@ def load(stem, category=None):
     except ValueError as e:
         raise WeightsError(tensor_path, str(e)) from None
     model.eval()
-    meta["id"] = weights_id(stem, digest)
+    meta["id"] = weights_id(os.path.basename(stem), digest, tensor_path)
     return model, standardiser, shift, meta
