@@ -12,7 +12,7 @@ import torch
 from freecad_img2cad import program, structure
 from img2cad.data import sample
 from img2cad.stage2 import TEMPERATURE, encoding, examples, flow
-from img2cad.stage2.model import Mixture, ModelConfig, TrAssembler, minilm_table
+from img2cad.stage2.model import ImageContext, Mixture, ModelConfig, TrAssembler, cross_attend, minilm_table
 
 from conftest import REPO
 
@@ -46,6 +46,27 @@ def test_every_variant_gives_one_mixture_per_row(batch, variant):
     k = 1 if variant == "regression" else 4
     assert mix.means.shape == (B, P, R, k, A) and mix.logits.shape == (B, P, R, k) and mix.log_std.shape == (B,)
     assert torch.isfinite(mix.means).all()
+
+
+@pytest.mark.parametrize("variant", ["full", "flat"])
+def test_each_object_attends_to_its_own_image_alone(batch, variant):
+    """The image keys are shared by the parts of one object, never across objects of a batch."""
+    model = tiny(variant).eval()
+    x, t = torch.randn(batch.values.shape), torch.rand(batch.values.shape[0])
+    together = model(batch, x, t).means
+    for b in range(x.shape[0]):
+        alone = examples.Batch(*(v[b:b + 1] for v in batch))
+        assert torch.allclose(model(alone, x[b:b + 1], t[b:b + 1]).means, together[b:b + 1], atol=1e-5)
+
+
+def test_cached_image_keys_give_the_attention_layers_own_result():
+    torch.manual_seed(0)
+    attn = torch.nn.MultiheadAttention(16, 4, batch_first=True).eval()
+    image, queries = torch.randn(2, 9, 16), torch.randn(2, 5, 16)
+    context = ImageContext(image)
+    expected = attn(queries, image, image, need_weights=False)[0]
+    assert torch.allclose(cross_attend(attn, queries, context), expected, atol=1e-6)
+    assert context.keys_values(attn) is context.keys_values(attn)  # projected once
 
 
 def test_masked_inputs_do_not_change_the_output(batch):

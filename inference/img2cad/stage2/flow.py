@@ -23,6 +23,7 @@ import math
 import torch
 
 from . import TEMPERATURE
+from .model import ImageContext
 
 SHIFT = 0.5
 TRANS_RATIO = 0.7
@@ -131,11 +132,11 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     `on_step(i, steps)` is called after each outer step (once, as the last step, by the one-shot
     regression head); an exception it raises propagates: that is how a caller cancels."""
     mask = batch.mask
-    image_tokens = model.encode_image(batch.images)
+    image = ImageContext(model.encode_image(batch.images))  # projected once for all steps
     B = mask.shape[0]
     if model.config.regression:
         pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
-                     image_tokens).means[..., 0, :]
+                     image).means[..., 0, :]
         if guide is not None:
             delta = guide(pred, torch.zeros(B, device=mask.device))
             pred = pred if delta is None else pred + delta
@@ -151,7 +152,7 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     previous = None  # (x0 mixture means, log-std, logits, state, sigma, estimate) of the last step
     for i in range(steps):
         sigma = grid[i * substeps].expand(B)
-        mix = model(batch, x, sigma, image_tokens)
+        mix = model(batch, x, sigma, image)
         means, log_std = x0_mixture(mix, x, sigma)
         estimate = _mean(means, mix.logits)
         if order == 2 and previous is not None:

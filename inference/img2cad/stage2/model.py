@@ -109,6 +109,44 @@ def sinusoid(x, width):
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
+class ImageContext:
+    """Image tokens and, per cross-attention layer, their projected keys and values.
+
+    The image is the same for every part of an object and every step of the sampler, so each
+    layer projects it once: the sampler keeps one context for all its steps, a training
+    forward makes a fresh one (its weights change between steps)."""
+
+    def __init__(self, tokens):
+        self.tokens = tokens
+        self._keys_values = {}
+
+    def keys_values(self, attn):
+        """(keys, values) [B, heads, N, head width] of `attn`'s key and value projections."""
+        kv = self._keys_values.get(attn)
+        if kv is None:
+            w, heads = attn.embed_dim, attn.num_heads
+            B, N, _ = self.tokens.shape
+            k, v = nn.functional.linear(self.tokens, attn.in_proj_weight[w:], attn.in_proj_bias[w:]).chunk(2, dim=-1)
+            kv = tuple(t.reshape(B, N, heads, w // heads).transpose(1, 2) for t in (k, v))
+            self._keys_values[attn] = kv
+        return kv
+
+
+def cross_attend(attn, queries, image):
+    """`attn(queries, tokens, tokens)` of an nn.MultiheadAttention (same weights and result),
+    with the image's keys and values taken from `image` (an ImageContext) instead of recomputed.
+
+    queries: [B, L, w]; several sequences of one object may be laid end to end in L, since
+    each query attends to the image independently of the others."""
+    w, heads = attn.embed_dim, attn.num_heads
+    B, L, _ = queries.shape
+    keys, values = image.keys_values(attn)
+    q = nn.functional.linear(queries, attn.in_proj_weight[:w], attn.in_proj_bias[:w])
+    q = q.reshape(B, L, heads, w // heads).transpose(1, 2)
+    out = nn.functional.scaled_dot_product_attention(q, keys, values)
+    return attn.out_proj(out.transpose(1, 2).reshape(B, L, w))
+
+
 class Block(nn.Module):
     """Pre-LayerNorm transformer block with optional cross-attention to image tokens."""
 
@@ -122,11 +160,14 @@ class Block(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(width, ffn), nn.GELU(), nn.Linear(ffn, width))
 
     def forward(self, x, padding, image=None):
+        """x: [B·G, L, w], G sequences per object (the parts of the row transformer, else 1);
+        image: the objects' ImageContext."""
         h = self.norm1(x)
         x = x + self.attn(h, h, h, key_padding_mask=padding, need_weights=False)[0]
         if self.cross is not None:
             h = self.norm2(x)
-            x = x + self.cross(h, image, image, need_weights=False)[0]
+            B = image.tokens.shape[0]
+            x = x + cross_attend(self.cross, h.reshape(B, -1, h.shape[-1]), image).reshape(x.shape)
         return x + self.ffn(self.norm3(x))
 
 
@@ -182,11 +223,14 @@ class TrAssembler(nn.Module):
     def encode_image(self, images):
         return self.image(images)
 
-    def forward(self, batch, x, t, image_tokens=None):
-        """x: [B, P, R, ARGS] noisy standardised values (zero where masked); t: [B] in [0, 1]."""
+    def forward(self, batch, x, t, image=None):
+        """x: [B, P, R, ARGS] noisy standardised values (zero where masked); t: [B] in [0, 1];
+        image: image tokens [B, N, w] or their ImageContext (default: encoded from the batch)."""
         w = self.config.width
-        if image_tokens is None:
-            image_tokens = self.encode_image(batch.images)
+        if image is None:
+            image = self.encode_image(batch.images)
+        if not isinstance(image, ImageContext):
+            image = ImageContext(image)
         B, P, R, A = x.shape
         cmd = batch.commands
         x = torch.where(batch.mask, x, torch.zeros_like(x))
@@ -202,14 +246,13 @@ class TrAssembler(nn.Module):
             part_code = part_code + self.label(self.label_table[batch.labels])
         if self.parts is None:  # flat: every row sees every row; the part code marks which part it is in
             tokens = (rows + part_code[:, :, None]).reshape(B, P * R, w)
-            h = self.rows(tokens, row_pad.reshape(B, P * R), image_tokens).reshape(B, P, R, w)
+            h = self.rows(tokens, row_pad.reshape(B, P * R), image).reshape(B, P, R, w)
             g = torch.zeros_like(h)
         else:
-            img = image_tokens.repeat_interleave(P, dim=0)
-            h = self.rows(rows.reshape(B * P, R, w), row_pad.reshape(B * P, R), img).reshape(B, P, R, w)
+            h = self.rows(rows.reshape(B * P, R, w), row_pad.reshape(B * P, R), image).reshape(B, P, R, w)
             keep = (~row_pad).unsqueeze(-1).float()
             part = (h * keep).sum(2) / keep.sum(2).clamp(min=1.0)
-            g = self.parts(part + part_code + temb[:, None], part_pad, image_tokens)
+            g = self.parts(part + part_code + temb[:, None], part_pad, image)
             g = g[:, :, None].expand(B, P, R, w)
         out = self.head(torch.cat([h, g], dim=-1)).float()
         k = self.components
