@@ -130,3 +130,7 @@ def test_evaluate_reports_every_category_and_view_kind(trained, tmp_path):
                                      "all/frontal", "all/arbitrary"}
     assert report["groups"]["all/frontal"]["n"] == report["groups"]["all/arbitrary"]["n"]
     assert 0.0 <= report["groups"]["all/frontal"]["exact"] <= 1.0 and report["single_image_median_seconds"] > 0
+    # beside every group, the same metrics on the objects whose every part that view shows
+    assert set(report["observable"]) == set(report["groups"])
+    for group, seen in report["observable"].items():
+        assert seen["n"] == round(seen["share"] * report["groups"][group]["n"])

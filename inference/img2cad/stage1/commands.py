@@ -106,7 +106,7 @@ def evaluate(args):
 
     import torch
 
-    from ..data import dataset
+    from ..data import dataset, visibility
     from . import metrics, predictor, train
 
     torch.set_num_threads(args.threads)
@@ -124,17 +124,24 @@ def evaluate(args):
         found += pred.predict_batch(list(examples.images[i:i + args.batch]), asked[i:i + args.batch])
     batch_seconds = (time.perf_counter() - start) / len(truths)
     report = {"split": args.split, "category_mode": args.category, "weights": pred.path,
-              "batched_seconds_per_image": round(batch_seconds, 4), "groups": {}}
-    for cat in sorted(set(examples.categories)):
+              "batched_seconds_per_image": round(batch_seconds, 4), "groups": {}, "observable": {}}
+    # the objects whose every part the view shows: what the image alone can determine
+    hidden = [visibility.hidden_parts(rec, view) for rec, view in examples.records]
+    for cat in sorted(set(examples.categories)) + ["all"]:
         for view in ("frontal", "arbitrary"):
-            idx = [i for i, (c, v) in enumerate(zip(examples.categories, examples.views)) if c == cat and v == view]
-            if idx:
-                report["groups"]["%s/%s" % (cat, view)] = metrics.structure_metrics(
-                    [found[i].structure for i in idx], [truths[i] for i in idx])
-    for view in ("frontal", "arbitrary"):
-        idx = [i for i, v in enumerate(examples.views) if v == view]
-        report["groups"]["all/" + view] = metrics.structure_metrics([found[i].structure for i in idx],
-                                                                    [truths[i] for i in idx])
+            idx = [i for i, (c, v) in enumerate(zip(examples.categories, examples.views))
+                   if cat in ("all", c) and v == view]
+            if not idx:
+                continue
+            group = "%s/%s" % (cat, view)
+            report["groups"][group] = metrics.structure_metrics([found[i].structure for i in idx],
+                                                                [truths[i] for i in idx])
+            known = [i for i in idx if hidden[i] is not None]
+            seen = [i for i in known if not hidden[i]]
+            if known:
+                report["observable"][group] = dict(
+                    metrics.structure_metrics([found[i].structure for i in seen], [truths[i] for i in seen]) if seen
+                    else {"n": 0}, share=round(len(seen) / len(known), 4))
     if args.timing:
         report["single_image_median_seconds"] = metrics.median_seconds(
             pred, [examples.images[i] for i in range(0, len(truths), max(1, len(truths) // args.timing))][:args.timing])

@@ -39,7 +39,7 @@ class Examples:
     ids: list  # token ids per example
     categories: list
     views: list  # "frontal" or "arbitrary"
-    records: list  # record id per example
+    records: list  # (dataset Record, view number) per example
 
 
 def dataset_roots(paths):
@@ -76,7 +76,7 @@ def load_examples(roots, split, size, vocab, category="all", views=None):
                 ids.append(target)
                 categories.append(rec.category)
                 kinds.append("frontal" if k == 0 else "arbitrary")
-                names.append(rec.id)
+                names.append((rec, k))
     if not images:
         raise dataset.DatasetError(", ".join(roots), "no %s examples" % split)
     return Examples(np.stack(images), ids, categories, kinds, names)
