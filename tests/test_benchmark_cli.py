@@ -10,6 +10,7 @@ from PIL import Image
 
 from cli_runner import generate_dataset
 from cli_runner import run_cli as _run
+from img2cad.benchmark import report as report_module
 
 torch.set_num_threads(1)
 
@@ -49,6 +50,10 @@ def test_the_report_files_are_written_and_parse(report):
         assert heading in text
     main = text.split("## Main results")[1].split("##")[0]
     assert all("| %s |" % m in main for m in ("retrieval", "template", "img2cad", "img2cad-gt"))
+    assert "Structure accuracy of the rows" in text
+    # rows that all take the ground-truth structure choose none: no empty accuracy table
+    only_gt = dict(r, summary={"img2cad-gt": r["summary"]["img2cad-gt"]})
+    assert "Structure accuracy" not in report_module.markdown(only_gt)
     with Image.open(os.path.join(report, "grid.jpg")) as grid:
         assert grid.size[0] == 160 * 6 and grid.size[1] > 160  # input, ground truth, 4 methods; 1 object
     with Image.open(os.path.join(report, "cd_histograms.png")) as hist:

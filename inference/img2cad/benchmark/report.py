@@ -58,13 +58,18 @@ def _per_category(table, entries, categories, keys, first="Method"):
     columns = list(categories) + ["mean"]
     header = [first] + ["%s %s" % (CATEGORY_NAMES.get(c, c) if c != "mean" else "Mean", k) for c in columns
                         for k in keys.values()]
+    return _table(header, _rows(table, entries, columns, keys))
+
+
+def _rows(table, entries, columns, keys):
+    """The rows of `_per_category` that have at least one value."""
     rows = []
     for label, name, view in entries:
         groups = table.get(name, {}).get(view)
         cells = [_cell(groups.get(c), k) for c in columns for k in keys] if groups is not None else []
         if any(c != "—" for c in cells):
             rows.append([label] + cells)
-    return _table(header, rows)
+    return rows
 
 
 def _frontal(names):
@@ -109,11 +114,14 @@ def markdown(result):
         "## Structure (frontal view)",
         _per_category(table, _frontal(present), cats, {"scc": "#SCC ↓", "sym_chamfer": "SymCh ↓"}),
         "Ground-truth SymChamfer: " + ", ".join("%s %.4f" % (c, v) for c, v in result["gt_sym_chamfer"].items()) + ".",
-        "Structure accuracy of the rows that choose a structure (img2cad: stage 1, whose structure guidance-off "
-        "and the ablations share):",
-        _per_category(table, [("img2cad", "img2cad", "frontal"), ("img2cad, arbitrary view", "img2cad", "arbitrary"),
-                              ("retrieval", "retrieval", "frontal"), ("template", "template", "frontal")], cats,
-                      {"structure_exact": "exact %", "part_count": "part count %"}),
+    ]
+    accuracy = [("img2cad", "img2cad", "frontal"), ("img2cad, arbitrary view", "img2cad", "arbitrary"),
+                ("retrieval", "retrieval", "frontal"), ("template", "template", "frontal")]
+    accuracy_keys = {"structure_exact": "exact %", "part_count": "part count %"}
+    if _rows(table, accuracy, list(cats) + ["mean"], accuracy_keys):  # none with the ground-truth structure
+        parts += ["Structure accuracy of the rows that choose a structure (img2cad: stage 1, whose structure "
+                  "guidance-off and the ablations share):", _per_category(table, accuracy, cats, accuracy_keys)]
+    parts += [
         "## View robustness (Img2CAD)",
         _per_category(table, [("frontal", "img2cad", "frontal"), ("arbitrary", "img2cad", "arbitrary")], cats,
                       MAIN_KEYS, first="Input"),
