@@ -98,29 +98,32 @@ def noise_grid(steps, substeps, shift, device=None):
     return shifted(tau, shift)
 
 
-def _posterior_mean(means, log_std, logits, x_old, s_old, x_new, s_new, mask):
-    """E[x0 | x_new] for p(x0 | x_old) = the mixture, by multiplying in the likelihood ratio
-    p(x_new | x0) / p(x_old | x0), Gaussian in x0 with precision lam and linear term b."""
+def _posterior_mean(means, log_std, log_weights, x_old, s_old, x_new, s_new, mask):
+    """E[x0 | x_new] for p(x0 | x_old) = the mixture (log_weights: its log-softmaxed logits), by
+    multiplying in the likelihood ratio p(x_new | x0) / p(x_old | x0): Gaussian in x0 with
+    precision lam and linear term b. One variance per sample, so each component's posterior
+    mean is (m_k + var·b) / (1 + var·lam), and its new weight ∝ w_k · N(b/lam; m_k, var + 1/lam)
+    over the predicted dims (the normalisers are the same for every k and cancel)."""
     so, sn = s_old.view(-1, 1, 1, 1), s_new.view(-1, 1, 1, 1)
     lam = ((1.0 - sn) / sn) ** 2 - ((1.0 - so) / so) ** 2  # > 0 for s_new < s_old
     b = (1.0 - sn) * x_new / sn ** 2 - (1.0 - so) * x_old / so ** 2
-    lam5, b5 = lam[..., None, :], b[..., None, :]
-    var = torch.exp(2.0 * log_std)
-    post_mean = (means / var + b5) / (1.0 / var + lam5)
-    # new weight ∝ w_k · N(b/lam; m_k, var + 1/lam) over the predicted dims
-    centre = b5 / lam5
-    spread = var + 1.0 / lam5
-    m = mask[..., None, :].float()
-    log_w = torch.log_softmax(logits, -1) - 0.5 * (((centre - means) ** 2 / spread + torch.log(spread)) * m).sum(-1)
-    w = torch.softmax(log_w, dim=-1)
-    return (w[..., None] * post_mean).sum(-2)
+    var = torch.exp(2.0 * log_std).view(-1, 1, 1, 1)
+    gap = ((b / lam)[..., None, :] - means) * mask[..., None, :]
+    w = torch.softmax(log_weights - 0.5 * (gap * gap).sum(-1) / (var + 1.0 / lam), dim=-1)
+    return ((w[..., None] * means).sum(-2) + var * b) / (1.0 + var * lam)
 
 
 def _mean(means, logits):
     return (torch.softmax(logits, -1)[..., None] * means).sum(-2)
 
 
-@torch.no_grad()
+def _guided(guide, estimate, sigma):
+    """The guide's correction, computed outside the sampler's inference mode: it takes a gradient."""
+    with torch.inference_mode(False):
+        return guide(estimate.clone(), sigma.clone())
+
+
+@torch.inference_mode()
 def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, guide=None, on_step=None,
            temperature=TEMPERATURE):
     """Standardised x0 samples [B, P, R, A]; deterministic for (inputs, seed). `temperature` scales
@@ -138,7 +141,7 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
         pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
                      image).means[..., 0, :]
         if guide is not None:
-            delta = guide(pred, torch.zeros(B, device=mask.device))
+            delta = _guided(guide, pred, torch.zeros(B, device=mask.device))
             pred = pred if delta is None else pred + delta
         if on_step is not None:
             on_step(steps - 1, steps)
@@ -149,28 +152,29 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     x = float(temperature) * torch.randn(mask.shape, generator=gen).to(mask.device)
     x = torch.where(mask, x, torch.zeros_like(x))
     grid = noise_grid(steps, substeps, shift, mask.device)
-    previous = None  # (x0 mixture means, log-std, logits, state, sigma, estimate) of the last step
+    previous = None  # (x0 mixture means, log-std, log-weights, state, sigma, step length) of the last step
     for i in range(steps):
         sigma = grid[i * substeps].expand(B)
         mix = model(batch, x, sigma, image)
         means, log_std = x0_mixture(mix, x, sigma)
         estimate = _mean(means, mix.logits)
         if order == 2 and previous is not None:
-            p_means, p_log_std, p_logits, p_x, p_sigma, p_h = previous
-            carried = _posterior_mean(p_means, p_log_std, p_logits, p_x, p_sigma, x, sigma, mask)
+            p_means, p_log_std, p_log_weights, p_x, p_sigma, p_h = previous
+            carried = _posterior_mean(p_means, p_log_std, p_log_weights, p_x, p_sigma, x, sigma, mask)
             h = grid[i * substeps] - grid[(i + 1) * substeps]
             correction = 0.5 * (h / p_h) * (estimate - carried)
             means = means + correction[..., None, :]
             estimate = estimate + correction
-        previous = (means, log_std, mix.logits, x, sigma, grid[i * substeps] - grid[(i + 1) * substeps])
+        log_weights = torch.log_softmax(mix.logits, dim=-1)
+        previous = (means, log_std, log_weights, x, sigma, grid[i * substeps] - grid[(i + 1) * substeps])
         x_step, s_step = x, sigma
         for j in range(substeps):
             s = grid[i * substeps + j].expand(B)
             s_next = grid[i * substeps + j + 1].expand(B)
             if j > 0:
-                estimate = _posterior_mean(means, log_std, mix.logits, x_step, s_step, x, s, mask)
+                estimate = _posterior_mean(means, log_std, log_weights, x_step, s_step, x, s, mask)
             if guide is not None and j == 0:
-                delta = guide(estimate, s)
+                delta = _guided(guide, estimate, s)
                 if delta is not None:
                     x = x + (1.0 - s).view(-1, 1, 1, 1) * delta
                     estimate = estimate + delta
