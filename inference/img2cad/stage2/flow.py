@@ -93,23 +93,23 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
     return nll + x0_weight * err[rows].mean()
 
 
-def noise_grid(steps, substeps, shift, device=None):
-    tau = 1.0 - torch.arange(steps * substeps + 1, device=device, dtype=torch.float32) / (steps * substeps)
+def noise_grid(steps, substeps, shift):
+    tau = 1.0 - torch.arange(steps * substeps + 1, dtype=torch.float32) / (steps * substeps)
     return shifted(tau, shift)
 
 
-def _posterior_mean(means, log_std, log_weights, x_old, s_old, x_new, s_new, mask):
+def _posterior_mean(means, log_std, log_weights, x_old, s_old, x_new, s_new, dims):
     """E[x0 | x_new] for p(x0 | x_old) = the mixture (log_weights: its log-softmaxed logits), by
     multiplying in the likelihood ratio p(x_new | x0) / p(x_old | x0): Gaussian in x0 with
     precision lam and linear term b. One variance per sample, so each component's posterior
     mean is (m_k + var·b) / (1 + var·lam), and its new weight ∝ w_k · N(b/lam; m_k, var + 1/lam)
-    over the predicted dims (the normalisers are the same for every k and cancel)."""
-    so, sn = s_old.view(-1, 1, 1, 1), s_new.view(-1, 1, 1, 1)
-    lam = ((1.0 - sn) / sn) ** 2 - ((1.0 - so) / so) ** 2  # > 0 for s_new < s_old
-    b = (1.0 - sn) * x_new / sn ** 2 - (1.0 - so) * x_old / so ** 2
+    over the predicted dims (`dims`: 1 there, 0 elsewhere, [B, P, R, 1, A]; the normalisers are
+    the same for every k and cancel). Noise levels are floats: one for the whole batch."""
+    lam = ((1.0 - s_new) / s_new) ** 2 - ((1.0 - s_old) / s_old) ** 2  # > 0 for s_new < s_old
+    b = ((1.0 - s_new) / s_new ** 2) * x_new - ((1.0 - s_old) / s_old ** 2) * x_old
     var = torch.exp(2.0 * log_std).view(-1, 1, 1, 1)
-    gap = ((b / lam)[..., None, :] - means) * mask[..., None, :]
-    w = torch.softmax(log_weights - 0.5 * (gap * gap).sum(-1) / (var + 1.0 / lam), dim=-1)
+    gap = (b[..., None, :] * (1.0 / lam) - means) * dims
+    w = torch.softmax(log_weights - (gap * gap).sum(-1) / (2.0 * (var + 1.0 / lam)), dim=-1)
     return ((w[..., None] * means).sum(-2) + var * b) / (1.0 + var * lam)
 
 
@@ -150,37 +150,35 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     if temperature < 0:
         raise ValueError("temperature must be at least 0, not %g" % temperature)
     x = float(temperature) * torch.randn(mask.shape, generator=gen).to(mask.device)
-    x = torch.where(mask, x, torch.zeros_like(x))
-    grid = noise_grid(steps, substeps, shift, mask.device)
-    previous = None  # (x0 mixture means, log-std, log-weights, state, sigma, step length) of the last step
+    zeros = torch.zeros_like(x)
+    x = torch.where(mask, x, zeros)
+    dims = mask[..., None, :].float()
+    grid = noise_grid(steps, substeps, shift).tolist()
+    previous = None  # (x0 mixture means, log-std, log-weights, state, noise level, step length) of the last step
     for i in range(steps):
-        sigma = grid[i * substeps].expand(B)
-        mix = model(batch, x, sigma, image)
-        means, log_std = x0_mixture(mix, x, sigma)
+        s_step, h = grid[i * substeps], grid[i * substeps] - grid[(i + 1) * substeps]
+        mix = model(batch, x, torch.full((B,), s_step, device=mask.device), image)
+        means, log_std = x0_mixture(mix, x, torch.full((B,), s_step, device=mask.device))
+        log_weights = torch.log_softmax(mix.logits, dim=-1)
         estimate = _mean(means, mix.logits)
         if order == 2 and previous is not None:
-            p_means, p_log_std, p_log_weights, p_x, p_sigma, p_h = previous
-            carried = _posterior_mean(p_means, p_log_std, p_log_weights, p_x, p_sigma, x, sigma, mask)
-            h = grid[i * substeps] - grid[(i + 1) * substeps]
-            correction = 0.5 * (h / p_h) * (estimate - carried)
+            p_means, p_log_std, p_log_weights, p_x, p_s, p_h = previous
+            carried = _posterior_mean(p_means, p_log_std, p_log_weights, p_x, p_s, x, s_step, dims)
+            correction = (0.5 * h / p_h) * (estimate - carried)
             means = means + correction[..., None, :]
             estimate = estimate + correction
-        log_weights = torch.log_softmax(mix.logits, dim=-1)
-        previous = (means, log_std, log_weights, x, sigma, grid[i * substeps] - grid[(i + 1) * substeps])
-        x_step, s_step = x, sigma
+        previous = (means, log_std, log_weights, x, s_step, h)
+        x_step = x
         for j in range(substeps):
-            s = grid[i * substeps + j].expand(B)
-            s_next = grid[i * substeps + j + 1].expand(B)
+            s, s_next = grid[i * substeps + j], grid[i * substeps + j + 1]
             if j > 0:
-                estimate = _posterior_mean(means, log_std, log_weights, x_step, s_step, x, s, mask)
+                estimate = _posterior_mean(means, log_std, log_weights, x_step, s_step, x, s, dims)
             if guide is not None and j == 0:
-                delta = _guided(guide, estimate, s)
+                delta = _guided(guide, estimate, torch.full((B,), s, device=mask.device))
                 if delta is not None:
-                    x = x + (1.0 - s).view(-1, 1, 1, 1) * delta
+                    x = x + (1.0 - s) * delta
                     estimate = estimate + delta
-            v = (x - estimate) / s.view(-1, 1, 1, 1)
-            x = x + v * (s_next - s).view(-1, 1, 1, 1)
-            x = torch.where(mask, x, torch.zeros_like(x))
+            x = torch.where(mask, x + (x - estimate) * ((s_next - s) / s), zeros)
         if on_step is not None:
             on_step(i, steps)
     return x
