@@ -172,7 +172,7 @@ class _ExactVelocity(torch.nn.Module):
     """A stand-in network whose velocity mixture is known in closed form (no image)."""
     config = ModelConfig("table", "full", vocabulary=VOCAB)
 
-    def encode_image(self, images):
+    def conditioning(self, batch):
         return None
 
 
@@ -190,7 +190,7 @@ def test_the_sampler_recovers_a_known_mixture():
     points = torch.tensor([[1.5, -0.5], [-1.0, 2.0]])
 
     class Exact(_ExactVelocity):
-        def forward(self, batch, x, t, image_tokens=None):
+        def forward(self, batch, x, t, conditioning=None):
             tt = t.view(-1, 1, 1, 1)
             xs = x[..., :2]
             # posterior over the two points given x_t: N(x_t; (1-t) p, t^2)
@@ -213,7 +213,7 @@ def _gaussian_data_model(centre, spread):
     full[:len(centre)] = centre
 
     class Exact(_ExactVelocity):
-        def forward(self, batch, x, t, image_tokens=None):
+        def forward(self, batch, x, t, conditioning=None):
             tt = t.view(-1, 1, 1, 1)
             precision = 1.0 / spread ** 2 + (1.0 - tt) ** 2 / tt ** 2
             x0_mean = (full / spread ** 2 + (1.0 - tt) * x / tt ** 2) / precision

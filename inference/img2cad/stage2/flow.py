@@ -23,7 +23,6 @@ import math
 import torch
 
 from . import TEMPERATURE
-from .model import ImageContext
 
 SHIFT = 0.5
 TRANS_RATIO = 0.7
@@ -50,7 +49,7 @@ def _row_log_likelihood(target, means, log_std, logits, mask):
     return torch.logsumexp(component, dim=-1)
 
 
-def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight=0.0):
+def loss(model, batch, shift=SHIFT, generator=None, x0_weight=0.0):
     """The masked GM-NLL transition loss (regression variant: masked MSE on x0), plus
     `x0_weight` × the masked squared error of the mixture's mean x0 estimate.
 
@@ -65,7 +64,7 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
     B = x0.shape[0]
     dev = x0.device
     if model.config.regression:
-        pred = model(batch, torch.zeros_like(x0), torch.zeros(B, device=dev), image_tokens).means[..., 0, :]
+        pred = model(batch, torch.zeros_like(x0), torch.zeros(B, device=dev)).means[..., 0, :]
         err = ((pred - x0) ** 2 * mask).sum(-1)
         return err[rows].mean()
     t = shifted(torch.rand(B, device=dev, generator=generator), shift).clamp(min=MIN_T)
@@ -76,7 +75,7 @@ def loss(model, batch, shift=SHIFT, generator=None, image_tokens=None, x0_weight
     trans_var = (tv * tv - (a * lv) ** 2).clamp(min=1e-12)
     x_t = a * x_low + trans_var.sqrt() * torch.randn(x0.shape, device=dev, generator=generator)
     x_t = torch.where(mask, x_t, torch.zeros_like(x_t))
-    mix = model(batch, x_t, t, image_tokens)
+    mix = model(batch, x_t, t)
     means0, log_std0 = x0_mixture(mix, x_t, t)
     # bridge q(x_low | x_t, x0) = N(c0·x0 + c1·x_t, v): carry the x0 mixture to x_low
     c0 = (trans_var * (1.0 - lv) / (tv * tv))[..., None, :]
@@ -135,11 +134,11 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     `on_step(i, steps)` is called after each outer step (once, as the last step, by the one-shot
     regression head); an exception it raises propagates: that is how a caller cancels."""
     mask = batch.mask
-    image = ImageContext(model.encode_image(batch.images))  # projected once for all steps
+    conditioning = model.conditioning(batch)  # the image and structure embeddings, once for all steps
     B = mask.shape[0]
     if model.config.regression:
         pred = model(batch, torch.zeros(mask.shape, device=mask.device), torch.zeros(B, device=mask.device),
-                     image).means[..., 0, :]
+                     conditioning).means[..., 0, :]
         if guide is not None:
             delta = _guided(guide, pred, torch.zeros(B, device=mask.device))
             pred = pred if delta is None else pred + delta
@@ -157,7 +156,7 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     previous = None  # (x0 mixture means, log-std, log-weights, state, noise level, step length) of the last step
     for i in range(steps):
         s_step, h = grid[i * substeps], grid[i * substeps] - grid[(i + 1) * substeps]
-        mix = model(batch, x, torch.full((B,), s_step, device=mask.device), image)
+        mix = model(batch, x, torch.full((B,), s_step, device=mask.device), conditioning)
         means, log_std = x0_mixture(mix, x, torch.full((B,), s_step, device=mask.device))
         log_weights = torch.log_softmax(mix.logits, dim=-1)
         estimate = _mean(means, mix.logits)

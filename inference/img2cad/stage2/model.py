@@ -147,6 +147,17 @@ def cross_attend(attn, queries, image):
     return attn.out_proj(out.transpose(1, 2).reshape(B, L, w))
 
 
+class Conditioning(NamedTuple):
+    """What a forward pass takes from the batch besides the noisy values (`TrAssembler.conditioning`)."""
+
+    image: ImageContext
+    rows: torch.Tensor  # [B, P, R, w]: command and row-position embeddings
+    arg_weight: torch.Tensor  # [B, P, R, ARGS, w]: each row's own map of its arguments
+    part_code: torch.Tensor  # [B, P, w]: instance code, plus the label embedding
+    row_pad: torch.Tensor  # [B, P, R] bool
+    part_pad: torch.Tensor  # [B, P] bool
+
+
 class Block(nn.Module):
     """Pre-LayerNorm transformer block with optional cross-attention to image tokens."""
 
@@ -220,30 +231,31 @@ class TrAssembler(nn.Module):
     def components(self):
         return 1 if self.config.regression else self.config.components
 
-    def encode_image(self, images):
-        return self.image(images)
-
-    def forward(self, batch, x, t, image=None):
-        """x: [B, P, R, ARGS] noisy standardised values (zero where masked); t: [B] in [0, 1];
-        image: image tokens [B, N, w] or their ImageContext (default: encoded from the batch)."""
+    def conditioning(self, batch):
+        """Everything a forward pass takes from the batch besides the noisy values: the image and
+        the structure's embeddings, fixed while the sampler integrates one batch (computed once)."""
         w = self.config.width
-        if image is None:
-            image = self.encode_image(batch.images)
-        if not isinstance(image, ImageContext):
-            image = ImageContext(image)
-        B, P, R, A = x.shape
         cmd = batch.commands
-        x = torch.where(batch.mask, x, torch.zeros_like(x))
-        args = torch.einsum("bpra,bprad->bprd", x, self.arg_weight[cmd])
-        temb = self.time(sinusoid(1000.0 * t, w))  # [B, w]
-        rows = (self.command(cmd) + self.arg_mlp(args)
-                + self.row_position(sinusoid(torch.arange(R, device=x.device) + 1, w))[None, None]
-                + temb[:, None, None])
-        row_pad = cmd == encoding.PAD  # [B, P, R]
-        part_pad = row_pad.all(dim=2)  # [B, P]
+        position = self.row_position(sinusoid(torch.arange(cmd.shape[2], device=cmd.device) + 1, w))
+        rows = self.command(cmd) + position[None, None]
         part_code = self.instance(sinusoid(batch.instances + 1, w))  # [B, P, w]
         if self.label is not None:
             part_code = part_code + self.label(self.label_table[batch.labels])
+        row_pad = cmd == encoding.PAD  # [B, P, R]
+        return Conditioning(ImageContext(self.image(batch.images)), rows, self.arg_weight[cmd], part_code, row_pad,
+                            row_pad.all(dim=2))
+
+    def forward(self, batch, x, t, conditioning=None):
+        """x: [B, P, R, ARGS] noisy standardised values (zero where masked); t: [B] in [0, 1];
+        conditioning: `self.conditioning(batch)`, made here when not given."""
+        w = self.config.width
+        c = self.conditioning(batch) if conditioning is None else conditioning
+        image, row_pad, part_pad, part_code = c.image, c.row_pad, c.part_pad, c.part_code
+        B, P, R, A = x.shape
+        x = torch.where(batch.mask, x, torch.zeros_like(x))
+        args = torch.einsum("bpra,bprad->bprd", x, c.arg_weight)
+        temb = self.time(sinusoid(1000.0 * t, w))  # [B, w]
+        rows = c.rows + self.arg_mlp(args) + temb[:, None, None]
         if self.parts is None:  # flat: every row sees every row; the part code marks which part it is in
             tokens = (rows + part_code[:, :, None]).reshape(B, P * R, w)
             h = self.rows(tokens, row_pad.reshape(B, P * R), image).reshape(B, P, R, w)
