@@ -63,7 +63,9 @@ def test_regression_weights_start_a_flow_model(data, tmp_path, capsys):
     assert "init: weights of assembler@" in capsys.readouterr().out
     source, _, _, _ = weights.load(stem)
     started, _, _, meta = weights.load(os.path.join(flow_out, "assembler"))
-    assert meta["training"]["init"] == stem and started.config.output == "preconditioned"
+    init = meta["training"]["init"]
+    assert init["path"] == stem and init["id"].startswith("assembler@") and started.config.output == "preconditioned"
+    assert init["training"]["steps"] == 2 and init["training"]["seed"] == meta["training"]["seed"]
     for name in ("image.net.0.weight", "rows.blocks.0.attn.in_proj_weight", "label.0.weight"):
         assert torch.allclose(source.state_dict()[name], started.state_dict()[name], atol=1e-6), name
     components = started.state_dict()["head.2.bias"].reshape(started.config.components, -1)

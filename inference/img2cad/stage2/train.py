@@ -95,8 +95,11 @@ def train(cfg, log=print):
     standardiser = encoding.Standardiser.fit([(e.template, e.values) for e in train_set])
     table = minilm_table(model_cfg.vocabulary, cfg.category) if model_cfg.semantic else None
     model = TrAssembler(model_cfg, table)
+    started_from = ""
     if cfg.init:
-        standardiser = initial_weights(model, cfg.init, log)
+        standardiser, meta = initial_weights(model, cfg.init, log)
+        # the start's own record, so these weights say how to rebuild it without shipping it
+        started_from = {"path": cfg.init, "id": meta["id"], "training": meta.get("training")}
     model = model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
@@ -124,7 +127,7 @@ def train(cfg, log=print):
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
                           "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
-                          "init": cfg.init, "seed": cfg.seed, "world_size": world}}
+                          "init": started_from, "seed": cfg.seed, "world_size": world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
@@ -165,10 +168,11 @@ def train(cfg, log=print):
 
 def initial_weights(model, stem, log=print):
     """Copy trained weights of the same category and shape into `model`; returns their
-    standardiser, which the copied layers expect. Regression weights may start a flow model (its
+    standardiser, which the copied layers expect, and their metadata. Regression weights may start a flow model (its
     output preconditioned): the single value is copied into every mixture component, with a little
     noise so the components can part. Why: trained from scratch, the flow model's estimate from pure
-    noise stays far behind a regression head's (its image pathway learns slowly)."""
+    noise stays far behind a regression head's (its image pathway learns slowly). Also returns the
+    starting weights' metadata."""
     source, standardiser, _, meta = weights.load(stem, model.config.category)
     config, own = source.config, model.config
     if (config.width, config.heads, config.row_depth, config.global_depth, config.ffn, config.image_encoder) != (
@@ -190,7 +194,7 @@ def initial_weights(model, stem, log=print):
             state[name] = tiled + 1e-2 * tiled.std() * torch.randn(tiled.shape)
     model.load_weights(state)
     log("init: weights of %s" % meta["id"])
-    return standardiser
+    return standardiser, meta
 
 
 def learning_rate(cfg, step):
