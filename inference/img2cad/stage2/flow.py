@@ -156,8 +156,9 @@ def sample(model, batch, steps=32, substeps=4, order=2, shift=SHIFT, seed=0, gui
     previous = None  # (x0 mixture means, log-std, log-weights, state, noise level, step length) of the last step
     for i in range(steps):
         s_step, h = grid[i * substeps], grid[i * substeps] - grid[(i + 1) * substeps]
-        mix = model(batch, x, torch.full((B,), s_step, device=mask.device), conditioning)
-        means, log_std = x0_mixture(mix, x, torch.full((B,), s_step, device=mask.device))
+        sigma = torch.full((B,), s_step, device=mask.device)
+        mix = model(batch, x, sigma, conditioning)
+        means, log_std = x0_mixture(mix, x, sigma)
         log_weights = torch.log_softmax(mix.logits, dim=-1)
         estimate = _mean(means, mix.logits)
         if order == 2 and previous is not None:
