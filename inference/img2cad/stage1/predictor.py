@@ -212,7 +212,7 @@ class BuiltinPredictor(StructurePredictor):
 
         self.path = path or DEFAULT_WEIGHTS
         self.model, self.config, self.vocab, self.limits = load_model(self.path)
-        self.id = weights_id(os.path.basename(config_path(self.path))[:-len(".json")], self.config["config_hash"], self.path)
+        self.id = weights_id(os.path.splitext(os.path.basename(self.path))[0], self.config["config_hash"], self.path)
         self.beam_width = beam_width
         if threads:
             torch.set_num_threads(threads)
