@@ -87,10 +87,29 @@ def test_a_flat_regression_head_starts_only_the_flat_flow_model(data, tmp_path, 
     started, _, _, _ = weights.load(os.path.join(str(tmp_path / "flat"), "assembler"))
     assert started.config.flat and not started.config.regression and started.components == 16
     assert _run(base + ["--out", str(tmp_path / "full"), "--init", stem]) == 1
-    assert "a flat-regression model of width 64 cannot start a full model" in capsys.readouterr().err
+    assert "a flat-regression model cannot start a full model: their flat differ" in capsys.readouterr().err
     assert _run(base + ["--out", str(tmp_path / "back"), "--variant", "regression",
                         "--init", os.path.join(str(tmp_path / "flat"), "assembler")]) == 1
     assert "cannot start" in capsys.readouterr().err
+
+
+def test_a_regression_head_with_a_decoder_starts_only_a_flow_model_with_the_same_decoder(data, tmp_path, capsys):
+    from img2cad.stage2 import weights
+
+    base = _two_steps(data) + ["--global-depth", "1"]
+    head = str(tmp_path / "regression")
+    assert _run(base + ["--out", head, "--variant", "regression", "--decoder-depth", "1"]) == 0
+    stem = os.path.join(head, "assembler")
+    assert _run(base + ["--out", str(tmp_path / "plain"), "--init", stem]) == 1
+    assert "their decoder_depth differ" in capsys.readouterr().err
+    assert _run(base + ["--out", str(tmp_path / "flow"), "--init", stem, "--decoder-depth", "1", "--lr", "1e-9"]) == 0
+    started, _, _, _ = weights.load(os.path.join(str(tmp_path / "flow"), "assembler"))
+    source, _, _, _ = weights.load(stem)
+    assert started.config.decoder_depth == 1 and started.config.global_depth == 1 and len(started.decoder.blocks) == 1
+    name = "decoder.blocks.0.cross.in_proj_weight"
+    assert torch.allclose(source.state_dict()[name], started.state_dict()[name], atol=1e-6)
+    assert _run(base + ["--out", str(tmp_path / "flat"), "--variant", "flat", "--decoder-depth", "1"]) == 1
+    assert "a flat model has no part features to decode from" in capsys.readouterr().err
 
 
 def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
@@ -103,6 +122,9 @@ def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):
     assert _run(["evaluate", "assembler", "--data", data, "--category", "table", "--weights",
                  str(tmp_path / "missing")]) == 1
     assert "assembler weights not found" in capsys.readouterr().err
+    assert _run(["train", "assembler", "--data", data, "--category", "table", "--out", str(tmp_path / "o"),
+                 "--global-depth", "0"]) == 1
+    assert "--row-depth and --global-depth must be at least 1" in capsys.readouterr().err
 
 
 def test_the_learning_rate_warms_up_then_decays_to_a_tenth_at_the_last_step():

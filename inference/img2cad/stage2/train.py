@@ -44,6 +44,9 @@ class TrainConfig:
     weight_decay: float = 1e-2
     clip: float = 1.0
     variant: str = "full"
+    row_depth: int = 2  # the model's depths (ModelConfig); a flat model has row + global blocks
+    global_depth: int = 2
+    decoder_depth: int = 0
     x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
     output: str = OUTPUTS[0]  # how the flow head's values are read (model.py)
     init: str = ""  # start from these weights (initial_weights)
@@ -83,11 +86,14 @@ def train(cfg, log=print):
     examples.check_category(cfg.category)
     if cfg.steps < 1 or cfg.batch < 1 or cfg.val_every < 1 or not cfg.lr > 0:
         raise ValueError("--steps, --batch and --val-every must be positive and --lr above 0")
+    if cfg.row_depth < 1 or cfg.global_depth < 1:
+        raise ValueError("--row-depth and --global-depth must be at least 1")
     world, rank, device = _distributed()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed + rank)
-    model_cfg = ModelConfig(cfg.category, cfg.variant, image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
+    model_cfg = ModelConfig(cfg.category, cfg.variant, row_depth=cfg.row_depth, global_depth=cfg.global_depth,
+                            decoder_depth=cfg.decoder_depth, image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
                             vocabulary=program.VOCABULARY[cfg.category], output=cfg.output)
     size = 224 if cfg.image_encoder == "dinov2" else 128
     train_set = examples.load_split(cfg.data, "train", cfg.category, size)
@@ -175,11 +181,11 @@ def initial_weights(model, stem, log=print):
     starting weights' metadata."""
     source, standardiser, _, meta = weights.load(stem, model.config.category)
     config, own = source.config, model.config
-    if (config.width, config.heads, config.row_depth, config.global_depth, config.ffn, config.image_encoder) != (
-            own.width, own.heads, own.row_depth, own.global_depth, own.ffn, own.image_encoder) or (
-            config.flat, config.semantic) != (own.flat, own.semantic):
-        raise ValueError("%s: a %s model of width %d cannot start a %s model of width %d"
-                         % (stem, config.variant, config.width, own.variant, own.width))
+    shape = ("width", "heads", "row_depth", "global_depth", "decoder_depth", "ffn", "image_encoder", "flat", "semantic")
+    differ = [name for name in shape if getattr(config, name) != getattr(own, name)]
+    if differ:
+        raise ValueError("%s: a %s model cannot start a %s model: their %s differ"
+                         % (stem, config.variant, own.variant, ", ".join(differ)))
     if own.regression and not config.regression:
         raise ValueError("%s: flow weights cannot start a regression head" % stem)
     if config.regression and not own.regression and own.output != "preconditioned":
