@@ -12,7 +12,7 @@ import torch
 from freecad_img2cad import program, structure
 from img2cad.data import sample
 from img2cad.stage2 import TEMPERATURE, encoding, examples, flow
-from img2cad.stage2.model import Context, Mixture, ModelConfig, TrAssembler, cross_attend, minilm_table
+from img2cad.stage2.model import ImageContext, Mixture, ModelConfig, TrAssembler, cross_attend, minilm_table
 
 from conftest import REPO
 
@@ -20,10 +20,10 @@ VOCAB = program.VOCABULARY["table"]
 torch.set_num_threads(1)  # tiny models: threads only add contention on a shared machine
 
 
-def tiny(variant="full", components=4, decoder_depth=0):
+def tiny(variant="full", components=4, part_code_in_rows=False):
     torch.manual_seed(0)
-    cfg = ModelConfig("table", variant, width=32, heads=2, row_depth=1, global_depth=1, decoder_depth=decoder_depth,
-                      ffn=32, components=components, vocabulary=VOCAB)
+    cfg = ModelConfig("table", variant, width=32, heads=2, row_depth=1, global_depth=1,
+                      part_code_in_rows=part_code_in_rows, ffn=32, components=components, vocabulary=VOCAB)
     return TrAssembler(cfg, torch.randn(len(VOCAB), 384))
 
 
@@ -48,11 +48,10 @@ def test_every_variant_gives_one_mixture_per_row(batch, variant):
     assert torch.isfinite(mix.means).all()
 
 
-@pytest.mark.parametrize("variant, decoder_depth", [("full", 0), ("flat", 0), ("full", 1)])
-def test_each_object_attends_to_its_own_image_alone(batch, variant, decoder_depth):
-    """The image keys are shared by the parts of one object, never across objects of a batch
-    (nor, with a decoder, the part features: objects of a batch have different part counts)."""
-    model = tiny(variant, decoder_depth=decoder_depth).eval()
+@pytest.mark.parametrize("variant, part_code_in_rows", [("full", False), ("flat", False), ("full", True)])
+def test_each_object_attends_to_its_own_image_alone(batch, variant, part_code_in_rows):
+    """The image keys are shared by the parts of one object, never across objects of a batch."""
+    model = tiny(variant, part_code_in_rows=part_code_in_rows).eval()
     x, t = torch.randn(batch.values.shape), torch.rand(batch.values.shape[0])
     together = model(batch, x, t).means
     for b in range(x.shape[0]):
@@ -64,29 +63,25 @@ def test_cached_image_keys_give_the_attention_layers_own_result():
     torch.manual_seed(0)
     attn = torch.nn.MultiheadAttention(16, 4, batch_first=True).eval()
     image, queries = torch.randn(2, 9, 16), torch.randn(2, 5, 16)
-    context = Context(image)
+    context = ImageContext(image)
     expected = attn(queries, image, image, need_weights=False)[0]
     assert torch.allclose(cross_attend(attn, queries, context), expected, atol=1e-6)
     assert context.keys_values(attn) is context.keys_values(attn)  # projected once
-    padding = torch.tensor([[False] * 6 + [True] * 3, [False] * 9])
-    expected = attn(queries, image, image, key_padding_mask=padding, need_weights=False)[0]
-    assert torch.allclose(cross_attend(attn, queries, Context(image, padding)), expected, atol=1e-6)
 
 
-def test_with_a_decoder_each_row_reads_the_other_parts_own_features(batch):
-    """Without a decoder a row learns of other parts only through its own part's global feature,
-    which is the same for all its rows; the decoder lets rows of one part respond differently."""
-    model = tiny(decoder_depth=1).eval()
+@pytest.mark.parametrize("part_code_in_rows", [False, True])
+def test_the_row_transformer_knows_the_part_only_with_part_code_in_rows(batch, part_code_in_rows):
+    """Its rows' image cross-attention can then depend on the part's label; otherwise the label
+    joins at the global stage and the row transformer's output does not depend on it."""
+    model = tiny(part_code_in_rows=part_code_in_rows).eval()
+    seen = []
+    model.rows.register_forward_hook(lambda module, args, out: seen.append(out))
     x, t = torch.randn(batch.values.shape), torch.full((batch.values.shape[0],), 0.5)
-    x = torch.where(batch.mask, x, torch.zeros_like(x))
-    rows = (batch.commands[0] != encoding.PAD).sum(1)
-    part = int(torch.nonzero(rows >= 2)[0])  # a part of two rows or more
-    other = int(torch.nonzero(batch.mask[0].any(-1).any(-1))[-1])
-    assert other != part
-    moved = x.clone()
-    moved[0, other] = torch.where(batch.mask[0, other], x[0, other] + 1.0, x[0, other])
-    change = model(batch, moved, t).means[0, part] - model(batch, x, t).means[0, part]
-    assert change[0].abs().max() > 1e-4 and not torch.allclose(change[0], change[1], atol=1e-4)
+    relabelled = batch._replace(labels=(batch.labels + 1) % len(VOCAB))
+    model(batch, x, t), model(relabelled, x, t)
+    assert torch.allclose(seen[0], seen[1]) != part_code_in_rows
+    with pytest.raises(ValueError, match="a flat model's rows always carry their part's code"):
+        ModelConfig("table", "flat", part_code_in_rows=True)
 
 
 def test_masked_inputs_do_not_change_the_output(batch):
@@ -113,9 +108,9 @@ def _error_from_pure_noise(model, batch):
         return float((((estimate - batch.values) ** 2) * batch.mask).sum() / batch.mask.sum())
 
 
-@pytest.mark.parametrize("variant, decoder_depth", [("full", 0), ("regression", 0), ("full", 1)])
-def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant, decoder_depth):
-    model = tiny(variant, decoder_depth=decoder_depth)
+@pytest.mark.parametrize("variant, part_code_in_rows", [("full", False), ("regression", False), ("full", True)])
+def test_the_loss_falls_when_a_tiny_model_overfits_a_batch(batch, variant, part_code_in_rows):
+    model = tiny(variant, part_code_in_rows=part_code_in_rows)
     opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
 
     def fixed_loss():

@@ -93,23 +93,20 @@ def test_a_flat_regression_head_starts_only_the_flat_flow_model(data, tmp_path, 
     assert "cannot start" in capsys.readouterr().err
 
 
-def test_a_regression_head_with_a_decoder_starts_only_a_flow_model_with_the_same_decoder(data, tmp_path, capsys):
+def test_a_regression_head_with_part_code_in_rows_starts_only_a_flow_model_like_it(data, tmp_path, capsys):
     from img2cad.stage2 import weights
 
     base = _two_steps(data) + ["--global-depth", "1"]
     head = str(tmp_path / "regression")
-    assert _run(base + ["--out", head, "--variant", "regression", "--decoder-depth", "1"]) == 0
+    assert _run(base + ["--out", head, "--variant", "regression", "--part-code-in-rows"]) == 0
     stem = os.path.join(head, "assembler")
     assert _run(base + ["--out", str(tmp_path / "plain"), "--init", stem]) == 1
-    assert "their decoder_depth differ" in capsys.readouterr().err
-    assert _run(base + ["--out", str(tmp_path / "flow"), "--init", stem, "--decoder-depth", "1", "--lr", "1e-9"]) == 0
+    assert "their part_code_in_rows differ" in capsys.readouterr().err
+    assert _run(base + ["--out", str(tmp_path / "flow"), "--init", stem, "--part-code-in-rows", "--lr", "1e-9"]) == 0
     started, _, _, _ = weights.load(os.path.join(str(tmp_path / "flow"), "assembler"))
-    source, _, _, _ = weights.load(stem)
-    assert started.config.decoder_depth == 1 and started.config.global_depth == 1 and len(started.decoder.blocks) == 1
-    name = "decoder.blocks.0.cross.in_proj_weight"
-    assert torch.allclose(source.state_dict()[name], started.state_dict()[name], atol=1e-6)
-    assert _run(base + ["--out", str(tmp_path / "flat"), "--variant", "flat", "--decoder-depth", "1"]) == 1
-    assert "a flat model has no part features to decode from" in capsys.readouterr().err
+    assert started.config.part_code_in_rows and started.config.global_depth == 1 and len(started.parts.blocks) == 1
+    assert _run(base + ["--out", str(tmp_path / "flat"), "--variant", "flat", "--part-code-in-rows"]) == 1
+    assert "a flat model's rows always carry their part's code" in capsys.readouterr().err
 
 
 def test_bad_inputs_are_one_line_errors(data, tmp_path, capsys):

@@ -24,10 +24,9 @@ def train_main(args):
     cfg = train.TrainConfig(
         data=args.data, category=args.category, out=args.out, steps=args.steps, seed=args.seed, batch=args.batch,
         lr=args.lr, variant=args.variant, row_depth=args.row_depth, global_depth=args.global_depth,
-        decoder_depth=args.decoder_depth, x0_weight=args.x0_weight, output=args.output,
-        init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
-        image_folder=args.image_folder or "",
-        precision=args.precision, resume=args.resume, threads=args.threads,
+        part_code_in_rows=args.part_code_in_rows, x0_weight=args.x0_weight,
+        output=args.output, init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
+        image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     try:
         best = train.train(cfg)
@@ -70,9 +69,9 @@ def add_train_parser(train_sub):
     a.add_argument("--row-depth", type=int, default=2, metavar="N", help="blocks of the row transformer")
     a.add_argument("--global-depth", type=int, default=2, metavar="N",
                    help="blocks of the global transformer over parts (flat: added to --row-depth)")
-    a.add_argument("--decoder-depth", type=int, default=0, metavar="N",
-                   help="hierarchical variants: blocks of the decoder, whose rows cross-attend to every "
-                        "part's global feature (0: none, as in the first shipped weights)")
+    a.add_argument("--part-code-in-rows", action="store_true",
+                   help="hierarchical variants: add each part's code (instance and label) to its rows before "
+                        "the row transformer, not only at the global stage")
     a.add_argument("--x0-weight", type=float, default=1.0, metavar="W",
                    help="flow variants: weight of the x0 squared-error term beside the GM-NLL (0: NLL only)")
     a.add_argument("--output", choices=OUTPUTS, default=OUTPUTS[0],

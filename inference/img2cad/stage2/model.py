@@ -5,10 +5,10 @@ Hierarchical (the default): a row transformer inside each part (self-attention o
 rows, cross-attention to image tokens) gives a part feature (mean over rows); the part's
 label embedding and instance code are added; a global transformer over parts (again with
 image cross-attention) lets parts agree (leg length vs seat height); each row's output is
-decoded from its row feature plus its part's global feature. With `decoder_depth` > 0 a
-decoder transformer comes between: inside each part again, each row (its feature plus its part's
-global one) cross-attends to every part's global feature, so a leg's rows read the top's feature
-itself rather than only their own part's summary of it. Ablation switches:
+decoded from its row feature plus its part's global feature. With `part_code_in_rows` each row also
+gets its part's code (instance code plus label embedding) before the row transformer, as the flat
+model's rows do, so that its image cross-attention can depend on which part it encodes (the paper
+adds the labels at the global stage only). Ablation switches:
 `flat` (one transformer over all rows of the object), `nosem` (no label embedding),
 `regression` (one deterministic value per argument instead of the flow head); `flat-regression`
 and `nosem-regression` are the regression heads that start the flat and nosem flow models, so
@@ -46,7 +46,7 @@ class ModelConfig:
     heads: int = 4
     row_depth: int = 2
     global_depth: int = 2
-    decoder_depth: int = 0  # hierarchical only: rows cross-attending to the parts' global features
+    part_code_in_rows: bool = False  # hierarchical only: rows know their part before the row transformer
     ffn: int = 128
     components: int = 16
     image_encoder: str = "cnn"
@@ -59,9 +59,8 @@ class ModelConfig:
             raise ValueError("unknown variant %r (expected one of: %s)" % (self.variant, ", ".join(VARIANTS)))
         if self.output not in OUTPUTS:
             raise ValueError("unknown output %r (expected one of: %s)" % (self.output, ", ".join(OUTPUTS)))
-        if self.decoder_depth < 0 or (self.flat and self.decoder_depth):
-            raise ValueError("decoder depth %d: a flat model has no part features to decode from, "
-                             "and a depth cannot be negative" % self.decoder_depth)
+        if self.flat and self.part_code_in_rows:
+            raise ValueError("part code in rows: a flat model's rows always carry their part's code")
 
     @property
     def regression(self):
@@ -116,18 +115,15 @@ def sinusoid(x, width):
     return torch.cat([torch.sin(angles), torch.cos(angles)], dim=-1)
 
 
-class Context:
-    """Tokens to cross-attend to (an object's image tokens, or its parts' global features) and, per
-    cross-attention layer, their projected keys and values.
+class ImageContext:
+    """Image tokens and, per cross-attention layer, their projected keys and values.
 
     The image is the same for every part of an object and every step of the sampler, so each
-    layer projects it once: the sampler keeps one image context for all its steps, a training
-    forward makes a fresh one (its weights change between steps). `padding` [B, N] marks tokens
-    no query may attend to (padded parts)."""
+    layer projects it once: the sampler keeps one context for all its steps, a training
+    forward makes a fresh one (its weights change between steps)."""
 
-    def __init__(self, tokens, padding=None):
+    def __init__(self, tokens):
         self.tokens = tokens
-        self.padding = padding
         self._keys_values = {}
 
     def keys_values(self, attn):
@@ -142,26 +138,25 @@ class Context:
         return kv
 
 
-def cross_attend(attn, queries, context):
+def cross_attend(attn, queries, image):
     """`attn(queries, tokens, tokens)` of an nn.MultiheadAttention (same weights and result),
-    with the keys and values taken from `context` (a Context) instead of recomputed.
+    with the image's keys and values taken from `image` (an ImageContext) instead of recomputed.
 
     queries: [B, L, w]; several sequences of one object may be laid end to end in L, since
-    each query attends to the context independently of the others."""
+    each query attends to the image independently of the others."""
     w, heads = attn.embed_dim, attn.num_heads
     B, L, _ = queries.shape
-    keys, values = context.keys_values(attn)
+    keys, values = image.keys_values(attn)
     q = nn.functional.linear(queries, attn.in_proj_weight[:w], attn.in_proj_bias[:w])
     q = q.reshape(B, L, heads, w // heads).transpose(1, 2)
-    allowed = None if context.padding is None else ~context.padding[:, None, None, :]
-    out = nn.functional.scaled_dot_product_attention(q, keys, values, attn_mask=allowed)
+    out = nn.functional.scaled_dot_product_attention(q, keys, values)
     return attn.out_proj(out.transpose(1, 2).reshape(B, L, w))
 
 
 class Conditioning(NamedTuple):
     """What a forward pass takes from the batch besides the noisy values (`TrAssembler.conditioning`)."""
 
-    image: Context
+    image: ImageContext
     rows: torch.Tensor  # [B, P, R, w]: command and row-position embeddings
     arg_weight: torch.Tensor  # [B, P, R, ARGS, w]: each row's own map of its arguments
     part_code: torch.Tensor  # [B, P, w]: instance code, plus the label embedding
@@ -181,15 +176,15 @@ class Block(nn.Module):
         self.norm3 = nn.LayerNorm(width)
         self.ffn = nn.Sequential(nn.Linear(width, ffn), nn.GELU(), nn.Linear(ffn, width))
 
-    def forward(self, x, padding, context=None):
+    def forward(self, x, padding, image=None):
         """x: [B·G, L, w], G sequences per object (the parts of the row transformer, else 1);
-        context: what the objects' queries cross-attend to (a Context)."""
+        image: the objects' ImageContext."""
         h = self.norm1(x)
         x = x + self.attn(h, h, h, key_padding_mask=padding, need_weights=False)[0]
         if self.cross is not None:
             h = self.norm2(x)
-            B = context.tokens.shape[0]
-            x = x + cross_attend(self.cross, h.reshape(B, -1, h.shape[-1]), context).reshape(x.shape)
+            B = image.tokens.shape[0]
+            x = x + cross_attend(self.cross, h.reshape(B, -1, h.shape[-1]), image).reshape(x.shape)
         return x + self.ffn(self.norm3(x))
 
 
@@ -199,12 +194,12 @@ class Stack(nn.Module):
         self.blocks = nn.ModuleList(Block(width, heads, ffn, cross) for _ in range(depth))
         self.norm = nn.LayerNorm(width)
 
-    def forward(self, x, padding, context):
+    def forward(self, x, padding, image):
         # a fully padded sequence would make attention NaN: let it attend to its first token
         padding = padding.clone()
         padding[padding.all(dim=1), 0] = False
         for b in self.blocks:
-            x = b(x, padding, context)
+            x = b(x, padding, image)
         return self.norm(x)
 
 
@@ -234,7 +229,6 @@ class TrAssembler(nn.Module):
         else:
             self.rows = Stack(c.row_depth, w, c.heads, c.ffn)
             self.parts = Stack(c.global_depth, w, c.heads, c.ffn)
-        self.decoder = Stack(c.decoder_depth, w, c.heads, c.ffn) if c.decoder_depth else None
         k = 1 if c.regression else c.components
         self.head = nn.Sequential(nn.Linear(2 * w, 2 * w), nn.SiLU(), nn.Linear(2 * w, k * (encoding.ARGS + 1)))
         self.log_std = nn.Sequential(nn.Linear(w, w), nn.SiLU(), nn.Linear(w, 1))
@@ -254,7 +248,7 @@ class TrAssembler(nn.Module):
         if self.label is not None:
             part_code = part_code + self.label(self.label_table[batch.labels])
         row_pad = cmd == encoding.PAD  # [B, P, R]
-        return Conditioning(Context(self.image(batch.images)), rows, self.arg_weight[cmd], part_code, row_pad,
+        return Conditioning(ImageContext(self.image(batch.images)), rows, self.arg_weight[cmd], part_code, row_pad,
                             row_pad.all(dim=2))
 
     def forward(self, batch, x, t, conditioning=None):
@@ -273,13 +267,12 @@ class TrAssembler(nn.Module):
             h = self.rows(tokens, row_pad.reshape(B, P * R), image).reshape(B, P, R, w)
             g = torch.zeros_like(h)
         else:
+            if self.config.part_code_in_rows:
+                rows = rows + part_code[:, :, None]
             h = self.rows(rows.reshape(B * P, R, w), row_pad.reshape(B * P, R), image).reshape(B, P, R, w)
             keep = (~row_pad).unsqueeze(-1).float()
             part = (h * keep).sum(2) / keep.sum(2).clamp(min=1.0)
             g = self.parts(part + part_code + temb[:, None], part_pad, image)
-            if self.decoder is not None:
-                h = self.decoder((h + g[:, :, None]).reshape(B * P, R, w), row_pad.reshape(B * P, R),
-                                 Context(g, part_pad)).reshape(B, P, R, w)
             g = g[:, :, None].expand(B, P, R, w)
         out = self.head(torch.cat([h, g], dim=-1)).float()
         k = self.components

@@ -46,7 +46,7 @@ class TrainConfig:
     variant: str = "full"
     row_depth: int = 2  # the model's depths (ModelConfig); a flat model has row + global blocks
     global_depth: int = 2
-    decoder_depth: int = 0
+    part_code_in_rows: bool = False
     x0_weight: float = 1.0  # weight of the x0 squared-error term beside the GM-NLL (flow.loss)
     output: str = OUTPUTS[0]  # how the flow head's values are read (model.py)
     init: str = ""  # start from these weights (initial_weights)
@@ -93,7 +93,8 @@ def train(cfg, log=print):
         torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed + rank)
     model_cfg = ModelConfig(cfg.category, cfg.variant, row_depth=cfg.row_depth, global_depth=cfg.global_depth,
-                            decoder_depth=cfg.decoder_depth, image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
+                            part_code_in_rows=cfg.part_code_in_rows,
+                            image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
                             vocabulary=program.VOCABULARY[cfg.category], output=cfg.output)
     size = 224 if cfg.image_encoder == "dinov2" else 128
     train_set = examples.load_split(cfg.data, "train", cfg.category, size)
@@ -181,7 +182,8 @@ def initial_weights(model, stem, log=print):
     starting weights' metadata."""
     source, standardiser, _, meta = weights.load(stem, model.config.category)
     config, own = source.config, model.config
-    shape = ("width", "heads", "row_depth", "global_depth", "decoder_depth", "ffn", "image_encoder", "flat", "semantic")
+    shape = ("width", "heads", "row_depth", "global_depth", "part_code_in_rows", "ffn", "image_encoder",
+             "flat", "semantic")
     differ = [name for name in shape if getattr(config, name) != getattr(own, name)]
     if differ:
         raise ValueError("%s: a %s model cannot start a %s model: their %s differ"
