@@ -27,23 +27,18 @@ if REPO not in sys.path:
 from img2cad.data import dataset, visibility  # noqa: E402
 
 
-def label_of(part_name):
-    """'seat_frame_2' -> 'seat_frame'."""
-    return part_name.rsplit("_", 1)[0]
-
-
 def _visible_counts(job):
     """(style, {label: total instances}, {label: visible instances}) of one record's view."""
     record, view = job
     import numpy as np
 
     with np.load(record.mesh_path) as z:
-        names = [str(n) for n in z["part_names"]]
+        parts = [(str(n), str(label)) for n, label in zip(z["part_names"], z["part_labels"])]
     hidden = set(visibility.hidden_parts(record, view) or ())
     total, seen = collections.Counter(), collections.Counter()
-    for name in names:
-        total[label_of(name)] += 1
-        seen[label_of(name)] += name not in hidden
+    for name, label in parts:
+        total[label] += 1
+        seen[label] += name not in hidden
     return record.style, dict(total), dict(seen)
 
 
