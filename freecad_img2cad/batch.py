@@ -48,6 +48,8 @@ def parse_args(argv):
     p.add_argument("--resume", action="store_true", help="skip inputs whose FCStd is already in --out")
     p.add_argument("--category", default="auto", help="for photos: auto, chair, table or storagefurniture")
     p.add_argument("--known-dimension", metavar="TEXT", help='for photos: real size, e.g. "seat height 450 mm"')
+    p.add_argument("--fit", default="fast", choices=("off", "fast", "full"),
+                   help="for photos: fit the candidates to the photo's object mask and keep the best (default fast)")
     p.add_argument("--server", metavar="ADDRESS", help="inference server for photos (default: the running one)")
     p.add_argument("--token-file", metavar="PATH", help="token file of --server")
     p.add_argument("--python", metavar="EXE", help="Python of the Img2CAD venv, to start a server when none runs")
@@ -122,7 +124,7 @@ class Predictor:
             self.connection, self.started = client.connect(self.args.server, self.args.token_file,
                                                            python=self.args.python)
         params = {"image": os.path.abspath(path), "name": path, "category": self.args.category, "formats": [],
-                  "keep": 1}  # only the best candidate is used: build only that one
+                  "fit": self.args.fit, "keep": 1}  # only the best candidate is used: build only that one
         if self.args.known_dimension:
             params["known_dimension"] = self.args.known_dimension
         reply = self.connection.call("predict", params, progress=_print_server_progress)

@@ -53,6 +53,10 @@ MAX_COORD = 1.0e5  # mm: 100 m
 MIN_LENGTH = 1.0e-3  # mm: shorter curves, radii and extents are degenerate
 MIN_SWEEP = 0.01  # degrees
 MAX_ANGLE = 360.0
+# Where a predicted program came from and how well it fits its photo (metadata.candidate, .fit).
+CANDIDATE_FIELDS = {"source": str, "id": str, "rank": float}
+FIT_FIELDS = {"status": str, "mode": str, "iou": float, "start_iou": float, "camera": list, "evaluations": float,
+              "seconds": float}
 MAX_ORDER = 64
 CLOSE_TOL = 1.0e-6  # mm: loop closure tolerance (relative to size, see _check_closed)
 
@@ -413,7 +417,7 @@ class _Reader:
     def metadata(self, d, path):
         if not isinstance(d, dict):
             raise ProgramError(path, "must be an object")
-        self._fields(d, path, {"source_image", "models", "uncertainty", "note"}, required=set())
+        self._fields(d, path, {"source_image", "models", "uncertainty", "note", "candidate", "fit"}, required=set())
         out = {}
         for key in ("source_image", "note"):
             if key in d:
@@ -438,6 +442,30 @@ class _Reader:
                 if clean[k] < 0:
                     raise ProgramError("%s.uncertainty[%r]" % (path, k), "a standard deviation cannot be negative")
             out["uncertainty"] = clean
+        if "candidate" in d:
+            out["candidate"] = self._record(d["candidate"], path + ".candidate", CANDIDATE_FIELDS)
+        if "fit" in d:
+            out["fit"] = self._record(d["fit"], path + ".fit", FIT_FIELDS)
+        return out
+
+    def _record(self, d, path, fields):
+        """A flat object of known fields, each a string, a number or a short list of numbers."""
+        self._fields(d, path, set(fields), required=set())
+        out = {}
+        for key, kind in fields.items():
+            if key not in d:
+                continue
+            v, where = d[key], "%s.%s" % (path, key)
+            if kind is str:
+                if not isinstance(v, str) or len(v) > 4096:
+                    raise ProgramError(where, "must be a string of at most 4096 characters")
+                out[key] = v
+            elif kind is list:
+                if not isinstance(v, list) or len(v) > 16:
+                    raise ProgramError(where, "must be a list of at most 16 numbers")
+                out[key] = [self._num(x, "%s[%d]" % (where, i), MAX_COORD) for i, x in enumerate(v)]
+            else:
+                out[key] = self._num(v, where, MAX_COORD)
         return out
 
     # -- primitives

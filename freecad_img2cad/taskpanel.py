@@ -17,6 +17,7 @@ CATEGORIES = ("auto",) + program.CATEGORIES
 IMAGE_FILTER = "Images (*.jpg *.jpeg *.png *.webp *.bmp *.tif *.tiff)"
 PREVIEW_SIDE = 200  # px: the panel sits in the narrow combo view
 THUMBNAIL_SIZE = QtCore.QSize(96, 72)
+FIT_MODES = ("off", "fast", "full")  # the server's `fit` parameter
 DEFAULT_VARIETY = 0.25  # the server's default sampling temperature (img2cad.stage2.TEMPERATURE)
 STATUS_TIMEOUT = 1.0  # s: the status check runs on the GUI thread, so it must be quick
 
@@ -106,12 +107,18 @@ class ImageToCADPanel:
         self.variety.setValue(DEFAULT_VARIETY)
         self.variety.setToolTip("Sampling temperature: 0 gives the most typical model (the same on every run), "
                                 "1 the model's full spread; higher values make candidates differ more.")
+        self.fit = QtGui.QComboBox()
+        self.fit.addItems(list(FIT_MODES))
+        self.fit.setCurrentText("fast")
+        self.fit.setToolTip("Fit each candidate's camera and dimensions to the photo's outline and rank by how well "
+                            "it matches: off keeps the models' first answers unchecked, full fits longer.")
         self.known = QtGui.QLineEdit()
         self.known.setPlaceholderText("optional, e.g. seat height 450 mm")
         form.addRow("Category", self.category)
         form.addRow("Candidates", self.candidates)
         form.addRow("", self.guidance)
         form.addRow("Variety", self.variety)
+        form.addRow("Fit to photo", self.fit)
         form.addRow("Known dimension", self.known)
         return group
 
@@ -208,6 +215,7 @@ class ImageToCADPanel:
         params = {"image": os.path.abspath(self.image_edit.text()), "name": os.path.basename(self.image_edit.text()),
                   "category": self.category.currentText(), "candidates": self.candidates.value(),
                   "guidance": self.guidance.isChecked(), "temperature": round(self.variety.value(), 2),
+                  "fit": self.fit.currentText(),
                   "formats": ["thumbnail", "overlay"]}
         if self.known.text().strip():
             params["known_dimension"] = self.known.text().strip()
@@ -261,8 +269,8 @@ class ImageToCADPanel:
         self.progress_text.setText("%d candidate(s) in %.1f s%s" % (
             len(reply["candidates"]), reply["seconds"]["total"], ", %d could not be built" % rejected if rejected else ""))
         for number, candidate in enumerate(reply["candidates"], 1):
-            item = QtGui.QListWidgetItem(_icon(candidate.get("thumbnail")), "%d: %d parts" % (number, candidate["parts"]))
-            item.setToolTip("score %.3g, %s" % (candidate["score"], candidate["source"]))
+            item = QtGui.QListWidgetItem(_icon(candidate.get("thumbnail")), candidate_text(number, candidate))
+            item.setToolTip("score %.3g, from %s" % (candidate["score"], candidate["source"]))
             self.candidate_list.addItem(item)
         self.candidate_list.setCurrentRow(0)
 
@@ -304,6 +312,13 @@ def _pixmap(encoded):
     if encoded:
         pixmap.loadFromData(QtCore.QByteArray(base64.b64decode(encoded)), "PNG")
     return pixmap
+
+
+def candidate_text(number, candidate):
+    """The list entry of a candidate: its rank, parts, how well it fits the photo and where it came from."""
+    fit = candidate.get("fit") or {}
+    match = "fit %.0f %%" % (100 * fit["iou"]) if "iou" in fit else "not fitted"
+    return "%d: %d parts, %s (%s)" % (number, candidate["parts"], match, candidate.get("source", "?"))
 
 
 def _icon(encoded):

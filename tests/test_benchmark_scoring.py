@@ -8,7 +8,8 @@ import trimesh
 
 from freecad_img2cad import program
 from img2cad import meshes
-from img2cad.benchmark import baselines, scoring, summary
+from img2cad import scoring
+from img2cad.benchmark import baselines, summary
 
 
 def box(extents, centre=(0, 0, 0)):

@@ -48,6 +48,12 @@ def _data(args):
     return commands.main(args)
 
 
+def _features(args):
+    from .features import commands
+
+    return commands.main(args)
+
+
 def parser():
     p = argparse.ArgumentParser(prog="img2cad", description="Img2CAD: one photo of furniture to an editable CAD program.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -96,7 +102,16 @@ def parser():
     gen.add_argument("--workers", type=int, default=1)
     gen.add_argument("--views", type=int, default=2, help="renders per object: the frontal view plus N-1 arbitrary views")
     gen.add_argument("--size", type=int, default=512, help="render size in pixels")
+    feat = gsub.add_parser("features", help="cache the frozen image encoder's features beside every view of a "
+                                            "dataset (resumable; recomputed when the encoder's weights change)")
+    feat.add_argument("--data", required=True, metavar="DIR", help="a folder made by `img2cad data generate`")
+    feat.add_argument("--workers", type=int, default=1, help="CPU threads for the encoder")
+    feat.set_defaults(run=_features)
     g.set_defaults(run=_data)
+
+    from . import library
+
+    library.add_parser(sub)
 
     # The model stages and the server own their options; their modules import only argparse here.
     from .server import cli_parsers as server_parsers

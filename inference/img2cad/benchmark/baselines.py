@@ -18,7 +18,7 @@ import numpy as np
 
 from freecad_img2cad import program, structure
 
-from . import scoring
+from .. import scoring
 
 EMBED_BATCH = 64
 
@@ -59,10 +59,10 @@ class Retrieval:
         return cls(embed([r.image(0) for r in train_records]), [r.program_path for r in train_records],
                    [r.id for r in train_records])
 
-    def nearest(self, vector):
-        """(program, id of the training object it came from)."""
-        k = int(np.argmax(self.embeddings @ vector))
-        return program.load(self.program_paths[k]), self.ids[k]
+    def nearest(self, vector, k=1):
+        """[(program, id of the training object it came from)] of the k nearest, nearest first."""
+        order = np.argsort(-(self.embeddings @ vector), kind="stable")[:k]
+        return [(program.load(self.program_paths[i]), self.ids[i]) for i in order]
 
 
 def _mean_tree(trees):

@@ -22,7 +22,12 @@ CONFIG_KEYS = ("structure_weights", "assembler", "ablations")
 
 def add_arguments(p):
     p.add_argument("--data", action="append", metavar="DIR", help="a generated dataset folder (repeatable)")
-    p.add_argument("--split", default="test", choices=("train", "val", "test"))
+    p.add_argument("--split", default="test", choices=("train", "val", "test", "all"),
+                   help="objects to score (all: every object, for a dataset made only for testing)")
+    p.add_argument("--styles", default="all", choices=("all", "training", "heldout"),
+                   help="heldout: only the styles nothing was built from (data.dataset.HELDOUT_STYLES), the measure "
+                        "of shapes beyond what training saw; training: only the others")
+    p.add_argument("--fit", default="fast", choices=("fast", "full"), help="the -fit rows' fit mode")
     p.add_argument("--structure", default="predicted", choices=("predicted", "gt"),
                    help="structure for img2cad, guidance-off and the ablations: stage 1's or the ground truth")
     p.add_argument("--config", default=None, metavar="FILE",
@@ -102,33 +107,40 @@ def _datasets(roots, split):
         if not os.path.isdir(root):
             raise InputError("%s: no such dataset folder" % root)
         settings = dataset.read_json(os.path.join(root, dataset.CONFIG_FILE))
-        out.append((root, settings, dataset.records(root, split)))
+        out.append((root, settings, dataset.records(root, None if split == "all" else split)))
     return out
 
 
-def _test_records(data, categories, split, limit):
+def _test_records(data, categories, split, limit, styles="all"):
+    from ..data import dataset
+
     chosen = []
     for c in categories:
-        records = [r for _, _, rs in data for r in rs if r.category == c]
+        records = [r for _, _, rs in data for r in rs if r.category == c
+                   and (styles == "all" or dataset.is_heldout(r) == (styles == "heldout"))]
         if not records:
-            raise InputError("%s: no %s objects of category %s" % (", ".join(root for root, _, _ in data), split, c))
+            raise InputError("%s: no %s objects of category %s%s" % (", ".join(root for root, _, _ in data), split, c,
+                                                                   "" if styles == "all" else " in the %s styles" % styles))
         chosen += records[:limit] if limit else records
     return chosen
 
 
 def _baselines(plan, models, train_roots, categories):
+    """The retrieval and template baselines of the train split, held-out styles left out (as
+    the library leaves them out), so the held-out rows are unseen by every method."""
+    from ..data import dataset
     from . import baselines
 
     train = _datasets(train_roots, "train")
     notes = {}
     for c in categories:
-        records = [r for _, _, rs in train for r in rs if r.category == c]
+        records = [r for _, _, rs in train for r in rs if r.category == c and not dataset.is_heldout(r)]
         if not records:
             raise InputError("%s: no train objects of category %s for the retrieval and template baselines "
                              "(pass --train-data, or --methods without them)" % (", ".join(train_roots), c))
-        if "retrieval" in plan.methods:
+        if {"retrieval", "retrieval-fit"} & set(plan.methods):
             plan.retrieval[c] = baselines.Retrieval.build(records, models.embed)
-        if "template" in plan.methods:
+        if {"template", "template-fit"} & set(plan.methods):
             plan.templates[c], notes[c] = baselines.mean_template([r.program() for r in records])
     return notes
 
@@ -137,7 +149,8 @@ def _load_weights(plan, models, categories):
     """Load every model the plan needs (so a bad file fails before the run); their ids."""
     ids = {}
     stage2 = [m for m in plan.methods if m in methods.ASSEMBLED]
-    if (plan.structure == "predicted" and set(stage2) - {"img2cad-gt"}) or "retrieval" in plan.methods:
+    if (plan.structure == "predicted" and set(stage2) - {"img2cad-gt", "img2cad-gt-fit"}) or \
+            {"retrieval", "retrieval-fit"} & set(plan.methods):
         ids["structure"] = models.predictor.id
     for c in categories:
         if any(m not in methods.ABLATIONS for m in stage2):
@@ -164,7 +177,7 @@ def command_line(args):
         words += ["--data", d]
     for d in args.train_data or ():
         words += ["--train-data", d]
-    for name in ("split", "structure", "config", "categories", "methods", "limit", "seed", "steps", "samples",
+    for name in ("split", "styles", "fit", "structure", "config", "categories", "methods", "limit", "seed", "steps", "samples",
                  "temperature", "views", "grid", "workers", "threads", "out"):
         value = getattr(args, name)
         if value is not None:
@@ -201,10 +214,10 @@ def _run(args):
                      key=program.CATEGORIES.index)
     categories = (_comma_list(",".join(args.categories), program.CATEGORIES, "category") if args.categories
                   else tuple(present))
-    records = _test_records(data, categories, args.split, args.limit)
+    records = _test_records(data, categories, args.split, args.limit, args.styles)
     config = _config(args.config)
     if args.structure == "gt":
-        chosen_methods = tuple(m for m in chosen_methods if m != "img2cad-gt")  # the same as img2cad then
+        chosen_methods = tuple(m for m in chosen_methods if m not in ("img2cad-gt", "img2cad-gt-fit"))  # = img2cad
     ablations = config.get("ablations") or methods.shipped_ablations(categories)
     skipped = []
     for v in (v for v in methods.ABLATIONS if v in chosen_methods):
@@ -215,11 +228,12 @@ def _run(args):
     keep = frozenset(r.id for c in categories for r in [x for x in records if x.category == c][:args.grid])
     plan = methods.Plan(chosen_methods, args.structure, args.steps, args.samples, args.seed, args.temperature,
                         args.views, config.get("structure_weights"), config.get("assembler", {}), ablations,
-                        keep_programs=keep, threads=args.threads)
+                        keep_programs=keep, threads=args.threads, fit=args.fit)
     models = methods.Models(plan)
     weight_ids = _load_weights(plan, models, categories)
     train_roots = args.train_data or args.data
-    template_notes = _baselines(plan, models, train_roots, categories) if {"retrieval", "template"} & set(chosen_methods) else {}
+    baseline_rows = {"retrieval", "retrieval-fit", "template", "template-fit"}
+    template_notes = _baselines(plan, models, train_roots, categories) if baseline_rows & set(chosen_methods) else {}
     if not clitools.make_output_dir(args.out):
         return 1
 
@@ -230,7 +244,7 @@ def _run(args):
         "command": command_line(args), "commit": commit, "dirty": dirty,
         "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         "host": "%d CPUs, load %.1f at the end" % (os.cpu_count() or 0, os.getloadavg()[0]),
-        "split": args.split, "structure": args.structure, "steps": args.steps, "samples": args.samples,
+        "split": args.split, "styles": args.styles, "fit": args.fit, "structure": args.structure, "steps": args.steps, "samples": args.samples,
         "temperature": args.temperature, "seed": args.seed, "views": args.views, "workers": args.workers,
         "threads": args.threads,
         "categories": list(categories), "methods": list(chosen_methods), "skipped": skipped,

@@ -8,7 +8,8 @@ import numpy as np
 
 from freecad_img2cad import files, program
 
-from . import methods, scoring
+from .. import scoring
+from . import methods
 
 TILE = 160
 GRID_METHODS = ("img2cad", "img2cad-gt", "retrieval", "template")

@@ -5,11 +5,13 @@ import os
 
 from freecad_img2cad import files
 
+from ..data.dataset import HELDOUT_STYLES as HELDOUT
 from . import methods
 
 CATEGORY_NAMES = {"chair": "Chair", "table": "Table", "storagefurniture": "Storage"}
 ABLATION_ROWS = (("flat", "ii"), ("nosem", "iii"), ("regression", "iv"), ("guidance-off", "v"), ("img2cad", "vi"))
-MAIN_ROWS = ("retrieval", "template", "img2cad", "img2cad-gt", "ground-truth")
+MAIN_ROWS = ("retrieval", "retrieval-fit", "library", "template", "template-fit", "img2cad", "img2cad-fit",
+             "img2cad-gt", "img2cad-gt-fit", "ground-truth")
 CONVENTIONS = """\
 Conventions (every row the same; details in `inference/img2cad/benchmark/scoring.py` and `summary.py`):
 CD = the paper's Chamfer distance (2048 surface points per mesh, each cloud centred and scaled to unit
@@ -89,6 +91,8 @@ def markdown(result):
     present = [n for n in methods.METHODS if n in table]
     parts = [
         "# Benchmark results",
+        "Objects: split **%s**, styles **%s** (held-out styles: %s)." % (
+            result["split"], result.get("styles", "all"), "; ".join("%s %s" % (c, ", ".join(v)) for c, v in HELDOUT.items())),
         "Made by `img2cad evaluate` on %s (%s) from commit `%s`%s, in %.0f s (%d worker process%s, %d torch "
         "thread%s each)." % (result["date"], result["host"], result["commit"], " with uncommitted changes" if result["dirty"] else "",
                              result["seconds"], result["workers"], "" if result["workers"] == 1 else "es",
@@ -121,10 +125,13 @@ def markdown(result):
     if _rows(table, accuracy, list(cats) + ["mean"], accuracy_keys):  # none with the ground-truth structure
         parts += ["Structure accuracy of the rows that choose a structure (img2cad: stage 1, whose structure "
                   "guidance-off and the ablations share):", _per_category(table, accuracy, cats, accuracy_keys)]
+    views = [("%s, %s" % (name, view), name, view) for name in ("img2cad", "img2cad-fit")
+             for view in ("frontal", "arbitrary", "cluttered")]
     parts += [
-        "## View robustness (Img2CAD)",
-        _per_category(table, [("frontal", "img2cad", "frontal"), ("arbitrary", "img2cad", "arbitrary")], cats,
-                      MAIN_KEYS, first="Input"),
+        "## View robustness (Img2CAD without and with the fit)",
+        "Cluttered: the views (frontal or arbitrary) whose photo-like background is a room or clutter, where "
+        "the object mask that the fit compares with is hardest to find.",
+        _per_category(table, views, cats, dict(MAIN_KEYS, occ="OCC %"), first="Input"),
         "CD between the frontal and the arbitrary view's predictions of the same object: "
         + ", ".join("%s %s (%d objects)" % (c, _num(v["cd"]), v["objects"]) for c, v in result["view_consistency"].items())
         + ".",

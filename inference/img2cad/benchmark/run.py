@@ -8,10 +8,12 @@ import sys
 
 from freecad_img2cad import program, structure
 
-from .. import metrics
-from . import methods, scoring
+from .. import metrics, scoring
+from ..data import dataset
+from . import methods
 
 VIEW_KINDS = ("frontal", "arbitrary")
+CLUTTERED = ("room", "clutter")  # backgrounds of the photo-like cluttered views (data.photo.BACKGROUNDS)
 
 
 def _view_kind(record, view):
@@ -44,7 +46,8 @@ def _run_object(record, models):
     plan = models.plan
     truth = structure.structure_of(record.program())
     ref = scoring.reference(record)
-    out = {"id": record.id, "category": record.category, "style": record.style, "gt_parts": len(truth.parts),
+    out = {"id": record.id, "category": record.category, "style": record.style, "heldout": dataset.is_heldout(record),
+           "gt_parts": len(truth.parts),
            "gt_symmetry": truth.symmetry, "gt_sym_chamfer": scoring.sym_chamfer_lr(ref.mesh), "rows": {},
            "programs": {}}
     predictor = methods.Predictor(record, truth, models)
@@ -62,6 +65,8 @@ def _run_object(record, models):
             if note:
                 row["note"] = note
             out["rows"].setdefault(method, {})[_view_kind(record, view)] = row
+            if record.look(view).get("background") in CLUTTERED:  # also counted among the cluttered views
+                out["rows"][method].setdefault("cluttered", dict(row, view=view))
             if method == "img2cad" and part_mesh is not None:
                 img2cad_meshes[view] = part_mesh.mesh
             if record.id in plan.keep_programs and view == 0 and prog is not None:

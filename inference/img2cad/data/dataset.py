@@ -33,6 +33,10 @@ STATISTICS_FILE = "statistics.json"
 CONTACT_SHEET = "contact_sheet.jpg"
 SPLITS = (("train", 0.8), ("val", 0.1), ("test", 0.1))
 SETTINGS = ("category", "seed", "views", "size", "points", "generator")
+# Styles that nothing built from generated data may see (the retrieval library, and every model
+# trained from now on), so that the benchmark measures shapes beyond what training saw: the
+# "held-out-style" split of `img2cad evaluate --styles heldout`.
+HELDOUT_STYLES = {"chair": ("bench", "bar_stool"), "table": ("pedestal",), "storagefurniture": ("open_shelving",)}
 
 
 class DatasetError(ValueError):
@@ -232,6 +236,14 @@ class Record:
 
     def camera(self, k=0):
         return read_json(self.cameras[k])["camera"] if self.cameras else None
+
+    def look(self, k=0):
+        """The renderer's randomised choices for view k (background, materials, faults); {} if unknown."""
+        return read_json(self.cameras[k]).get("look", {}) if self.cameras else {}
+
+
+def is_heldout(record):
+    return record.style in HELDOUT_STYLES.get(record.category, ())
 
 
 def records(root, split=None):

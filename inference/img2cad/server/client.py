@@ -84,7 +84,8 @@ def summary_record(image, reply=None, files=None, error=None, seconds=None):
     if reply is not None:
         best = reply["candidates"][0]
         record.update(files=files, category=best["program"]["category"], parts=best["parts"],
-                      solids=best["solids"], volume=best["volume"], score=best["score"],
+                      solids=best["solids"], volume=best["volume"], score=best["score"], source=best.get("source"),
+                      fit=best.get("fit"),
                       candidates=len(reply["candidates"]), rejected=len(reply["rejected"]),
                       stages=reply["seconds"])
     return record

@@ -22,9 +22,11 @@ from freecad_img2cad import client as wire
 from freecad_img2cad import files, program
 
 from .. import clitools, freecad_runner
+from .. import pipeline as core
 from . import auth, client, kernel_worker, pipeline, service
 
-REPORT_COLUMNS = ("image", "status", "seconds", "parts", "category", "fcstd", "step", "program", "error")
+REPORT_COLUMNS = ("image", "status", "seconds", "parts", "category", "source", "fit_iou", "fcstd", "step", "program",
+                  "error")
 
 
 # ----------------------------------------------------------------------------- serve
@@ -40,7 +42,7 @@ def serve(args):
         print("error: --threads must be at least 1", file=sys.stderr)
         return 2
     models = pipeline.Models(pipeline.predictor_loader(args.structure_model),
-                             pipeline.assembler_loader(args.assembler_model))
+                             pipeline.assembler_loader(args.assembler_model), core.default_encoder, core.default_library)
     kernel = kernel_worker.KernelWorker()
     work = pipeline.Pipeline(models, kernel)
     token, token_file = auth.create_token_file("server-%d.token" % os.getpid())
@@ -91,7 +93,8 @@ def _remove(path):
 
 
 def _options(args):
-    options = {"category": args.category, "candidates": args.candidates, "steps": args.steps,
+    options = {"category": args.category, "candidates": args.candidates, "steps": args.steps, "fit": args.fit,
+               "retrieved": args.retrieved,
                "guidance": not args.no_guidance, "seed": args.seed}
     if args.known_dimension:
         options["known_dimension"] = args.known_dimension
@@ -237,6 +240,7 @@ def _row(image, status, out, seconds="", record=None, error=""):
     ok = status != "failed"
     return {"image": image, "status": status, "seconds": seconds,
             "parts": record["parts"] if record else "", "category": record["category"] if record else "",
+            "source": (record or {}).get("source") or "", "fit_iou": ((record or {}).get("fit") or {}).get("iou", ""),
             "fcstd": os.path.join(out, stem + ".FCStd") if ok else "",
             "step": os.path.join(out, stem + ".step") if ok else "",
             "program": os.path.join(out, stem + program.SUFFIX) if ok else "", "error": error}

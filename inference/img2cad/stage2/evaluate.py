@@ -16,7 +16,7 @@ import numpy as np
 
 from freecad_img2cad import files, program, structure
 
-from ..benchmark import scoring
+from .. import scoring
 from . import TEMPERATURE, examples
 from .assembler import load_assembler
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from freecad_img2cad import program
 
-from .. import kernel, meshes, metrics
+from . import kernel, meshes, metrics
 
 SEED = 0  # surface sampling seed of every score, so a rerun reproduces every number
 

@@ -1,0 +1,3 @@
+"""Frozen pretrained image features (EfficientNet-Lite0, ImageNet), computed once per image
+and cached beside each view of a generated dataset for training.
+"""

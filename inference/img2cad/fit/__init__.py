@@ -1,0 +1,1 @@
+"""Fitting programs to the photo: rasterizer, camera and attribute fit, contact repair."""

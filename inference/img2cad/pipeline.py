@@ -1,0 +1,270 @@
+"""From a prepared photo to ranked candidate programs: the one path that the server (and so
+`predict`, `convert` and the FreeCAD batch) and `img2cad evaluate` all run.
+
+Candidates come from every source, each recorded in its program's `metadata.candidate`:
+- "structure": stage 2's sample for each of stage 1's top structures (the paper's pipeline);
+- "library": the nearest training programs by frozen image embedding (library.py), as they are;
+- "library-structure": stage 2's sample for the structures of the nearest few of those.
+Every candidate's contacts are repaired (fit.contacts). With `fit` on, each is drawn
+against the photo's object mask from its best camera (the screen), the best few are fitted
+(camera and attributes, fit.fitting), and all are ranked by the IoU of their own silhouette;
+`metadata.fit` records the IoU, the camera and what was done. With `fit` off, or without a
+mask, the order is stage 1's, then the library's, and `metadata.fit.status` says why.
+"""
+
+import contextlib
+import threading
+import time
+from dataclasses import dataclass, field
+
+from freecad_img2cad import program, structure
+
+from .fit import contacts, fitting
+from .stage2 import TEMPERATURE
+
+FIT_MODES = ("off", "fast", "full")
+SOURCES = ("structure", "library", "library-structure")
+
+
+@dataclass
+class Options:
+    category: str = "auto"
+    structures: int = 1  # stage-2 samples of stage 1's structures: one from each of the best, the rest from the best
+    retrieved: int = 8  # nearest library programs
+    restructured: int = 2  # of those, how many have their structure sampled by stage 2
+    steps: int = 32
+    guidance: bool = True
+    temperature: float = TEMPERATURE
+    seed: int = 0
+    fit: str = "fast"
+    fitted: int = 2  # candidates (best screened first) that get the attribute fit
+    sources: tuple = SOURCES
+
+
+@dataclass
+class Candidate:
+    program: object  # Program, metadata.candidate and metadata.fit filled in
+    source: str
+    score: float  # the ranking key: the fitted or screened IoU, else stage 1's order
+    notes: list = field(default_factory=list)
+
+
+class Models:
+    """The models one process uses, each loaded once on first use and kept warm; a load that
+    failed is remembered (the server's health reports it) and raises ModelUnavailable."""
+
+    def __init__(self, load_predictor, load_assembler, load_encoder=None, load_library=None):
+        self._loaders = {"structure": load_predictor, "assembler": load_assembler,
+                         "encoder": load_encoder or default_encoder, "library": load_library or default_library}
+        self._loaded, self.errors, self.seconds = {}, {}, {}
+        self._lock = threading.RLock()
+
+    def predictor(self):
+        return self._get("structure", ())
+
+    def assembler(self, category):
+        return self._get("assembler", (category,))
+
+    def encoder(self):
+        return self._get("encoder", ())
+
+    def library(self, category):
+        return self._get("library", (category, self.encoder().id))
+
+    def _get(self, role, args):
+        key = ":".join((role,) + tuple(a for a in args[:1]))
+        with self._lock:
+            if key not in self._loaded:
+                started = time.monotonic()
+                try:
+                    self._loaded[key] = self._loaders[role](*args)
+                except Exception as e:  # missing package, weights or a mismatch: the message says which
+                    self.errors[key] = "%s: %s" % (type(e).__name__, e)
+                    raise ModelUnavailable(key, self.errors[key]) from None
+                self.errors.pop(key, None)
+                self.seconds[key] = round(time.monotonic() - started, 3)
+            return self._loaded[key]
+
+    def loaded(self, key):
+        return key in self._loaded
+
+
+class ModelUnavailable(RuntimeError):
+    def __init__(self, key, reason):
+        self.key, self.reason = key, reason
+        super().__init__("the %s model is not available (%s)" % (key, reason))
+
+
+def default_encoder():
+    from .features.efficientnet import Encoder
+
+    return Encoder()
+
+
+def default_library(category, encoder_id):
+    from . import library
+
+    return library.load_checked(library.shipped_path(category), encoder_id)
+
+
+def predict(models, image, mask, options, progress=None, check=None, given=None):
+    """(ranked Candidates, report) for one prepared photo: `image` (H, W, 3) uint8 as the models
+    see it, `mask` (H, W) bool the object in it (None: no fit). `progress(stage, fraction,
+    message, **extra)` reports; `check()` raises to stop (cancel, time limit) and is called
+    inside sampling and fitting. The report holds the seconds per stage, notes (a source that
+    was not available) and the dropped samples. `given`: structures to use instead of stage
+    1's (the benchmark's true-structure rows)."""
+    progress = progress or (lambda *a, **k: None)
+    check = check or (lambda: None)
+    report = {"seconds": {}, "notes": [], "dropped": []}
+    timer = _timer(report["seconds"])
+    pool = []
+    category = options.category
+    if "structure" in options.sources and options.structures > 0:
+        with timer("structure"):
+            found = (models.predictor().predict(image, category=category, n=options.structures) if given is None
+                     else [_Given(s) for s in given])
+        check()
+        found.sort(key=lambda s: -s.score)  # stable: the candidates come in this order
+        if category == "auto" and found:
+            category = found[0].structure.category or category
+        for place, (prediction, count) in enumerate(zip(found, shares(options.structures, len(found)))):
+            pool.append(("structure", prediction.structure, None, place, count))
+        progress("structure", 0.15, "%d structure(s)" % len(found))
+    if category == "auto":
+        raise ValueError("the category is unknown: give one, or let stage 1 propose a structure")
+    neighbours = []
+    if {"library", "library-structure"} & set(options.sources) and options.retrieved > 0:
+        with timer("retrieve"):
+            try:
+                vector = models.encoder().embed([image])[0]
+                neighbours = models.library(category).nearest(vector, options.retrieved)
+            except ModelUnavailable as e:
+                report["notes"].append(str(e))
+        progress("retrieve", 0.2, "%d library program(s)" % len(neighbours))
+    if "library-structure" in options.sources:
+        for place, (prog, ident, _) in enumerate(neighbours[:options.restructured]):
+            pool.append(("library-structure", structure.structure_of(prog), ident, place, 1))
+    candidates = []
+    with timer("assemble"):
+        for number, (source, struct, ident, place, count) in enumerate(pool):
+            on_step = _sampling_progress(progress, check, number, len(pool))
+            for prog in _sample(models, image, struct, category, count, options, number, on_step, report):
+                candidates.append(_candidate(prog, source, ident, place))
+            progress("assemble", 0.2 + 0.3 * (number + 1) / len(pool),
+                     "stage 2: %d of %d structure(s)" % (number + 1, len(pool)))
+    if "library" in options.sources:
+        candidates.extend(_candidate(prog, "library", ident, place) for place, (prog, ident, _) in enumerate(neighbours))
+    with timer("contacts"):
+        candidates = [repaired(c) for c in candidates]
+    if not candidates:
+        return [], report
+    with timer("fit"):
+        ranked = rank(candidates, mask, options.fit, options.fitted, check, progress)
+    return ranked, report
+
+
+def rank(candidates, mask, mode, fitted=2, check=None, progress=None):
+    """The candidates ordered by how well they fit `mask`: every one screened (its best
+    camera), the best `fitted` fitted (mode fast or full); mode off or no mask keeps the order."""
+    progress = progress or (lambda *a, **k: None)
+    if mode == "off" or mask is None or not mask.any():
+        status = "off" if mode == "off" else "unfitted: the photo has no object mask"
+        for c in candidates:
+            _mark(c, {"status": status, "mode": mode})
+        return candidates
+    target = fitting.target(mask)
+    view = None
+    for k, c in enumerate(candidates):
+        iou, found = fitting.screen(c.program, target, view, check)
+        view = view if view is not None else found
+        c.score = iou
+        _mark(c, {"status": "screened", "mode": mode, "iou": round(iou, 4), "camera": [round(float(v), 4) for v in found]})
+        progress("fit", 0.5 + 0.2 * (k + 1) / len(candidates), "screened %d of %d" % (k + 1, len(candidates)))
+    candidates.sort(key=lambda c: -c.score)
+    for k, c in enumerate(candidates[:fitted]):
+        done = fitting.fit(c.program, target, mode, c.program.metadata["fit"]["camera"], check, seed=k)
+        if done.iou >= c.score:
+            c.program = _with_metadata(done.program, c.program.metadata)
+            c.score = done.iou
+            _mark(c, {"status": "fitted", "mode": mode, "iou": round(done.iou, 4),
+                      "start_iou": round(done.start_iou, 4), "camera": [round(v, 4) for v in done.view],
+                      "evaluations": done.evaluations, "seconds": round(done.seconds, 3)})
+        progress("fit", 0.7 + 0.3 * (k + 1) / fitted, "fitted %d of %d" % (k + 1, fitted))
+    candidates.sort(key=lambda c: -c.score)
+    return candidates
+
+
+@dataclass
+class _Given:
+    structure: object
+    score: float = 0.0
+
+
+def shares(n, available):
+    """How many programs to sample from each of the ranked structures: one each from the
+    best n, the rest (when fewer came back) from the best."""
+    out = [1] * min(n, available)
+    if out:
+        out[0] += n - len(out)
+    return out
+
+
+def _sample(models, image, struct, category, count, options, number, on_step, report):
+    """Stage 2's valid programs for one structure (build=False: the caller builds them, in
+    the guarded kernel child); samples that do not validate go to report["dropped"]."""
+    assembler = models.assembler(category)
+    try:
+        programs = assembler.sample(image, struct, n=count, steps=options.steps, guidance=options.guidance,
+                                    temperature=options.temperature, seed=options.seed + number,
+                                    on_step=on_step, build=False)
+    except (program.ProgramError, ValueError) as e:
+        report["dropped"].append("structure %d: %s" % (number, e))
+        return []
+    report["dropped"].extend(getattr(assembler, "last_report", {}).get("dropped", ()))
+    return programs
+
+
+def _sampling_progress(progress, check, number, structures):
+    """on_step for stage 2: a progress report per sampling step, and the checkpoint where a
+    cancel or the time limit stops the request mid-sampling."""
+    def on_step(i, steps):
+        progress("assemble", 0.2 + 0.3 * (number + (i + 1) / steps) / structures,
+                 "structure %d of %d: step %d of %d" % (number + 1, structures, i + 1, steps), step=i + 1, steps=steps)
+        check()
+    return on_step
+
+
+def _candidate(prog, source, ident, rank):
+    meta = {"source": source, "rank": float(rank)}
+    if ident:
+        meta["id"] = ident
+    return Candidate(_with_metadata(prog, dict(prog.metadata, candidate=meta)), source, -float(rank))
+
+
+def repaired(candidate):
+    """The candidate with its contacts repaired (fit.contacts); what changed goes to its notes."""
+    prog, report = contacts.repair(candidate.program)
+    candidate.program = _with_metadata(prog, candidate.program.metadata)
+    candidate.notes.extend(report.get("changes", ()))
+    return candidate
+
+
+def _with_metadata(prog, metadata):
+    return program.Program(prog.category, prog.parts, prog.symmetry, dict(metadata))
+
+
+def _mark(candidate, fit):
+    candidate.program = _with_metadata(candidate.program, dict(candidate.program.metadata, fit=fit))
+
+
+def _timer(seconds):
+    """timer(name) -> a context that adds the seconds it took to seconds[name]."""
+    @contextlib.contextmanager
+    def span(name):
+        mark = time.monotonic()
+        try:
+            yield
+        finally:
+            seconds[name] = round(seconds.get(name, 0.0) + time.monotonic() - mark, 4)
+    return span
