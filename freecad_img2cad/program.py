@@ -55,8 +55,7 @@ MIN_SWEEP = 0.01  # degrees
 MAX_ANGLE = 360.0
 # Where a predicted program came from and how well it fits its photo (metadata.candidate, .fit).
 CANDIDATE_FIELDS = {"source": str, "id": str, "rank": float}
-FIT_FIELDS = {"status": str, "mode": str, "iou": float, "start_iou": float, "camera": list, "evaluations": float,
-              "seconds": float}
+FIT_FIELDS = {"status": str, "mode": str, "iou": float, "start_iou": float, "camera": list, "evaluations": float}
 MAX_ORDER = 64
 CLOSE_TOL = 1.0e-6  # mm: loop closure tolerance (relative to size, see _check_closed)
 

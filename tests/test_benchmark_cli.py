@@ -10,6 +10,8 @@ from PIL import Image
 
 from cli_runner import generate_dataset
 from cli_runner import run_cli as _run
+from img2cad import pipeline
+from img2cad.data import dataset
 from img2cad.benchmark import report as report_module
 
 torch.set_num_threads(1)
@@ -24,7 +26,8 @@ def data(tmp_path_factory):
 @pytest.fixture(scope="module")
 def report(data, tmp_path_factory):
     out = str(tmp_path_factory.mktemp("results"))
-    assert _run(["evaluate", "--data", data, "--methods", "img2cad,img2cad-gt,flat,retrieval,template,ground-truth",
+    assert _run(["evaluate", "--data", data, "--methods",
+                 "img2cad,img2cad-fit,img2cad-gt,flat,retrieval,retrieval-fit,template,template-fit,ground-truth",
                  "--steps", "2",
                  "--grid", "1", "--out", out]) == 0
     return out
@@ -34,8 +37,8 @@ def test_the_report_files_are_written_and_parse(report):
     assert sorted(os.listdir(report)) == ["README.md", "cd_histograms.png", "grid.jpg", "results.json"]
     r = json.load(open(os.path.join(report, "results.json")))
     assert len(r["objects"]) == 2 and r["categories"] == ["table"]
-    assert set(r["summary"]["img2cad"]) == {"frontal", "arbitrary"}
-    for method in ("img2cad", "img2cad-gt", "retrieval", "template"):
+    assert {"frontal", "arbitrary"} <= set(r["summary"]["img2cad"]) <= {"frontal", "arbitrary", "cluttered"}
+    for method in ("img2cad", "img2cad-fit", "img2cad-gt", "retrieval", "retrieval-fit", "template", "template-fit"):
         stats = r["summary"][method]["frontal"]["table"]
         assert stats["objects"] == 2 and 0.0 <= stats["occ"] <= 1.0
         assert r["summary"][method]["frontal"]["mean"]["occ"] == stats["occ"]
@@ -49,13 +52,17 @@ def test_the_report_files_are_written_and_parse(report):
     for heading in ("## Main results", "## Ablation", "## Structure", "## View robustness", "## Time per object"):
         assert heading in text
     main = text.split("## Main results")[1].split("##")[0]
-    assert all("| %s |" % m in main for m in ("retrieval", "template", "img2cad", "img2cad-gt"))
+    assert all("| %s |" % m in main for m in ("retrieval", "retrieval-fit", "template", "template-fit", "img2cad",
+                                               "img2cad-fit", "img2cad-gt"))
+    fitted = [o["rows"]["img2cad-fit"]["frontal"] for o in r["objects"]]
+    assert all(0.0 < row["fit_iou"] <= 1.0 and row["source"] in pipeline.SOURCES for row in fitted)
+    assert 0.0 < r["summary"]["img2cad-fit"]["frontal"]["table"]["fit_iou"] <= 1.0
     assert "Structure accuracy of the rows" in text
     # rows that all take the ground-truth structure choose none: no empty accuracy table
     only_gt = dict(r, summary={"img2cad-gt": r["summary"]["img2cad-gt"]})
     assert "Structure accuracy" not in report_module.markdown(only_gt)
     with Image.open(os.path.join(report, "grid.jpg")) as grid:
-        assert grid.size[0] == 160 * 6 and grid.size[1] > 160  # input, ground truth, 4 methods; 1 object
+        assert grid.size[0] == 160 * 7 and grid.size[1] > 160  # input, ground truth, 5 methods; 1 object
     with Image.open(os.path.join(report, "cd_histograms.png")) as hist:
         assert hist.size[0] > 0
 
@@ -65,11 +72,13 @@ def test_retrieval_finds_the_training_object_itself_and_the_template_is_constant
     assert _run(["evaluate", "--data", data, "--split", "train", "--methods", "retrieval,template", "--grid", "0",
                  "--out", out]) == 0
     r = json.load(open(os.path.join(out, "results.json")))
-    for obj in r["objects"]:
-        row = obj["rows"]["retrieval"]["frontal"]
-        assert row["structure_exact"] and row["cd"] < 0.09 and row["seg_acc"] > 0.9, obj["id"]
+    # the query is framed by the estimated object mask, the stored view by its exact one: most find themselves
+    found = [o for o in r["objects"] if o["rows"]["retrieval"]["frontal"]["structure_exact"]
+             and o["rows"]["retrieval"]["frontal"]["cd"] < 0.09 and o["rows"]["retrieval"]["frontal"]["seg_acc"] > 0.9]
+    assert len(found) >= len(r["objects"]) - 1 >= 3
     assert len({o["rows"]["template"]["frontal"]["parts"] for o in r["objects"]}) == 1  # one program for all
-    assert r["template"]["table"]["training_programs"] == 4
+    kept = [t for t in dataset.records(data, "train") if not dataset.is_heldout(t)]  # held-out styles never used
+    assert r["template"]["table"]["training_programs"] == len(kept) >= 3
     assert "grid.jpg" not in os.listdir(out)
 
 

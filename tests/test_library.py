@@ -53,7 +53,7 @@ def test_the_nearest_program_of_a_library_view_is_its_own(chairs):
     encoder = ColourEncoder()
     lib = library.build(records, encoder, "chair")
     for r in records[:4]:
-        (prog, ident, similarity), *_ = lib.nearest(encoder.embed([r.image(0)])[0], k=3)
+        (prog, ident, similarity), *_ = lib.nearest(encoder.embed([library.framed(r)])[0], k=3)
         assert ident == r.id and similarity == pytest.approx(1.0, abs=1e-2)
         assert prog.metadata["candidate"] == {"source": "library", "id": r.id}
 

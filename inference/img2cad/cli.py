@@ -127,6 +127,9 @@ def parser():
     stage1_commands.add_finetune_arguments(tv)
     tv.set_defaults(run=stage1_commands.finetune)
     stage2_commands.add_train_parser(train_sub)
+    from .features import mask_commands
+
+    mask_commands.add_train_parser(train_sub)
 
     from .benchmark import commands as benchmark_commands
 

@@ -1,7 +1,8 @@
 """The retrieval library: training programs of one category with the frozen image embedding
 of their frontal render, shipped small, so a photo's nearest programs are candidates.
 
-One `.npz` per category in weights/: the embeddings (float16, L2-normalised, projected onto
+One `.npz` per category in weights/: the embeddings of the frontal views framed as
+pre-processing frames a photo (float16, L2-normalised, projected onto
 the library's first PCA_DIMS principal axes of the frozen encoder's pooled features, the
 projection stored with them), every program as zlib-compressed JSON, the object ids and
 styles, and the encoder's weights id (a library built with other features is refused).
@@ -25,6 +26,14 @@ VERSION = 1
 PCA_DIMS = 256
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 EMBED_BATCH = 32
+
+
+def framed(record):
+    """A record's frontal view cropped and scaled the way pre-processing frames a user's photo
+    (its exact mask gives the crop), so stored and queried embeddings see the object alike."""
+    from .server import preprocess
+
+    return preprocess.prepare(record.image(0), record.mask(0)).image
 
 
 class LibraryError(ValueError):
@@ -107,7 +116,7 @@ def build(records, encoder, category, progress=None):
         raise ValueError("no %s objects outside the held-out styles to build a library from" % category)
     vectors = []
     for i in range(0, len(kept), EMBED_BATCH):
-        vectors.append(encoder.embed([r.image(0) for r in kept[i:i + EMBED_BATCH]]))
+        vectors.append(encoder.embed([framed(r) for r in kept[i:i + EMBED_BATCH]]))
         if progress:
             progress(min(i + EMBED_BATCH, len(kept)), len(kept))
     vectors = np.concatenate(vectors).astype(np.float32)

@@ -189,7 +189,7 @@ def rank(candidates, mask, mode, fitted=2, check=None, progress=None):
             c.score = done.iou
             _mark(c, {"status": "fitted", "mode": mode, "iou": round(done.iou, 4),
                       "start_iou": round(done.start_iou, 4), "camera": [round(v, 4) for v in done.view],
-                      "evaluations": done.evaluations, "seconds": round(done.seconds, 3)})
+                      "evaluations": done.evaluations})
         progress("fit", 0.7 + 0.3 * (k + 1) / fitted, "fitted %d of %d" % (k + 1, fitted))
     candidates.sort(key=lambda c: -c.score)
     return candidates

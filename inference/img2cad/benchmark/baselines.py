@@ -1,7 +1,7 @@
 """The two baselines every model change must beat, both built from TRAINING programs only.
 
-Retrieval: the image's embedding is the built-in stage-1 image encoder's feature map of the
-picture (the CNN tokens, averaged over 2 x 2 token blocks, flattened and L2-normalised); the
+Retrieval: the image's embedding (of the view framed as pre-processing frames a photo) is the
+built-in stage-1 image encoder's feature map of the picture (the CNN tokens, averaged over 2 x 2 token blocks, flattened and L2-normalised); the
 answer is the training program (of the asked category) whose frontal render has the most
 similar embedding (cosine), returned as it is stored, i.e. in the object frame.
 
@@ -19,6 +19,7 @@ import numpy as np
 from freecad_img2cad import program, structure
 
 from .. import scoring
+from ..library import framed
 
 EMBED_BATCH = 64
 
@@ -56,7 +57,7 @@ class Retrieval:
     def build(cls, train_records, embed):
         if not train_records:
             raise ValueError("retrieval needs training objects, found none")
-        return cls(embed([r.image(0) for r in train_records]), [r.program_path for r in train_records],
+        return cls(embed([framed(r) for r in train_records]), [r.program_path for r in train_records],
                    [r.id for r in train_records])
 
     def nearest(self, vector, k=1):

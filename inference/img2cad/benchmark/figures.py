@@ -12,7 +12,7 @@ from .. import scoring
 from . import methods
 
 TILE = 160
-GRID_METHODS = ("img2cad", "img2cad-gt", "retrieval", "template")
+GRID_METHODS = ("img2cad", "img2cad-fit", "img2cad-gt", "retrieval", "template")
 HIST_BINS = 20
 PANEL = (320, 170)
 

@@ -38,7 +38,7 @@ def _num(value, fmt="%.4f", scale=1.0):
 def _cell(stats, key):
     if stats is None:
         return "—"
-    if key in ("seg_acc", "seg_miou", "structure_exact", "part_count", "occ"):
+    if key in ("seg_acc", "seg_miou", "structure_exact", "part_count", "occ", "fit_iou"):
         return _num(stats[key], "%.2f", 100.0)
     if key == "cd_fail":
         return "%s (%d)" % (_num(stats["cd"]), stats["failures"])
@@ -131,7 +131,7 @@ def markdown(result):
         "## View robustness (Img2CAD without and with the fit)",
         "Cluttered: the views (frontal or arbitrary) whose photo-like background is a room or clutter, where "
         "the object mask that the fit compares with is hardest to find.",
-        _per_category(table, views, cats, dict(MAIN_KEYS, occ="OCC %"), first="Input"),
+        _per_category(table, views, cats, dict(MAIN_KEYS, scc="#SCC ↓", fit_iou="mask IoU %"), first="Input"),
         "CD between the frontal and the arbitrary view's predictions of the same object: "
         + ", ".join("%s %s (%d objects)" % (c, _num(v["cd"]), v["objects"]) for c, v in result["view_consistency"].items())
         + ".",

@@ -59,6 +59,11 @@ def _run_object(record, models):
             prog, struct, seconds, predicted, note = predictor.predict(method, view)
             row, part_mesh = scoring.score(prog, ref)
             row["seconds"] = round(seconds, 4)
+            meta = prog.metadata if prog is not None else {}
+            if "iou" in meta.get("fit", {}):
+                row["fit_iou"] = meta["fit"]["iou"]
+            if "source" in meta.get("candidate", {}):
+                row["source"] = meta["candidate"]["source"]
             if predicted:
                 row["structure_exact"] = struct == truth
                 row["part_count"] = len(struct.parts) == len(truth.parts)

@@ -5,7 +5,8 @@ built, always shown with OCC (the share that built) and the failure count; CD (C
 is the median over the same objects; Seg Acc / mIoU are means over ALL objects, a failure
 scoring 0 (stricter than the paper, which scores a failure's random points); #SCC and
 SymChamfer are means over the built objects; structure exact / part count are rates over all
-objects for the methods that choose a structure; seconds is the median time per object.
+objects for the methods that choose a structure; seconds is the median time per object;
+fit IoU is the median mask IoU of the kept candidate against the photo's mask (fitted rows).
 The "mean" column averages the categories' values (the paper's category mean) and exists only
 when every category has a value.
 """
@@ -17,7 +18,7 @@ import numpy as np
 MEANS_OVER_BUILT = ("cd", "scc", "sym_chamfer")
 MEANS_OVER_ALL = ("seg_acc", "seg_miou")
 RATES = ("structure_exact", "part_count")
-NUMBERS = ("occ", "cd", "cd_cadrecode", "seg_acc", "seg_miou", "scc", "sym_chamfer") + RATES + ("seconds",)
+NUMBERS = ("occ", "cd", "cd_cadrecode", "seg_acc", "seg_miou", "scc", "sym_chamfer") + RATES + ("seconds", "fit_iou")
 
 
 def group_stats(rows):
@@ -32,6 +33,8 @@ def group_stats(rows):
         known = [r[key] for r in rows if key in r]
         out[key] = sum(known) / len(known) if known else None
     out["seconds"] = float(statistics.median(r["seconds"] for r in rows))
+    fitted = [r["fit_iou"] for r in rows if "fit_iou" in r]
+    out["fit_iou"] = float(statistics.median(fitted)) if fitted else None
     return out
 
 

@@ -14,8 +14,8 @@ with three rules, in this order:
    support at its other end;
 3. one piece: while the object is several pieces (parts touch when their prisms overlap), the
    nearest two pieces within JOIN_FACTOR x that distance are joined: a member pointing at the
-   other piece, a part held on its far side or one rising from the floor is extended; otherwise
-   the smaller piece is moved (one on the floor slides along it if that is enough).
+   other piece, or a part rising from the floor towards it, is extended; otherwise the smaller
+   piece is moved (one on the floor slides along it if that is enough).
 Snapped parts reach OVERLAP mm into what they touch, so the kernel fuses them.
 
 Geometry is each extrusion as a convex prism (a 16-sided hull of its profile times its extent,
@@ -44,6 +44,7 @@ END_SHARE = 0.25  # a board is held at an end by a part overlapping at most this
 MEMBER_RATIO = 3.0  # a prism this many times longer than its next side is a member (leg, rail, slat)
 ALIGNED = math.cos(math.radians(30.0))  # a member this close to the gap's direction is extended
 SELF_SYMMETRIC = 0.01  # of the size: a prism centre this close to the mirror plane / axis maps onto itself
+DIRECTIONS = 8  # a profile with this many edge directions or fewer gets a hull along its own edges
 LOOSE_HULL = 1.2  # a profile whose hull is this much larger (an L, a band, an arch) is also cut in slabs
 SLABS = 4  # across its longer side, each with its own hull, for the contact tests
 MAX_ATTEMPTS = 200  # joining steps tried at most (each accepted one removes a piece)
@@ -55,7 +56,7 @@ SPANNING = {  # boards that span between two supports, and the supports by role 
 GROUND_LABELS = {
     "chair": {"leg", "foot", "caster"},
     "table": {"leg", "pedestal", "base", "foot"},
-    "storagefurniture": {"side_panel", "plinth", "leg", "frame"},
+    "storagefurniture": {"side_panel", "plinth", "leg"},  # not frame: a rack's posts, but also a face frame's stiles
 }
 
 
@@ -78,7 +79,6 @@ def repair(prog, tolerance=TOLERANCE):
 
 _ANGLES = np.radians(np.arange(16) * 22.5)  # the hull's side normals when the profile has many edge directions
 _CORNERS = np.array([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-DIRECTIONS = 8  # a profile with this many edge directions or fewer gets a hull of its own directions
 
 
 class _Prism:
@@ -130,16 +130,14 @@ def _hull(poly, lo, hi):
     edges = edges[np.hypot(edges[:, 0], edges[:, 1]) > 1e-6]
     own = np.unique(np.round(np.mod(np.arctan2(edges[:, 1], edges[:, 0]) + np.pi / 2, np.pi), 9))
     sides = own if 2 <= len(own) <= DIRECTIONS else _ANGLES[:8]
-    normals = np.sort(np.concatenate([sides, sides + np.pi]))
-    n = np.stack([np.cos(normals), np.sin(normals)], axis=1)
-    support = (poly @ n.T).max(axis=0)
-    m, following = n, np.roll(np.arange(len(n)), -1)
-    det = m[:, 0] * m[following, 1] - m[:, 1] * m[following, 0]  # vertex k: where sides k and k + 1 meet
-    hull = np.stack([support * m[following, 1] - support[following] * m[:, 1],
-                     support[following] * m[:, 0] - support * m[following, 0]], axis=1) / det[:, None]
-    hull = np.vstack([hull, np.repeat(hull[-1:], 16 - len(hull), axis=0)])
+    angles = np.sort(np.concatenate([sides, sides + np.pi]))
+    n = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # outward normals, counter-clockwise
+    h, k = (poly @ n.T).max(axis=0), np.roll(np.arange(len(n)), -1)  # support of each side; the next side
+    det = n[:, 0] * n[k, 1] - n[:, 1] * n[k, 0]
+    corners = np.stack([h * n[k, 1] - h[k] * n[:, 1], h[k] * n[:, 0] - h * n[k, 0]], axis=1) / det[:, None]
+    corners = np.vstack([corners, np.repeat(corners[-1:], 16 - len(corners), axis=0)])
     out = np.empty((32, 3))
-    out[:16, :2], out[16:, :2], out[:16, 2], out[16:, 2] = hull, hull, lo, hi
+    out[:16, :2], out[16:, :2], out[:16, 2], out[16:, 2] = corners, corners, lo, hi
     return out, np.concatenate([sides, np.repeat(sides[-1:], 8 - len(sides))])
 
 
@@ -264,6 +262,54 @@ def _reach(prism, axis, side, targets, limit):
     return hi, int(hit[int(np.argmin(_gaps(prism.grown(axis, side, hi), candidates)[0]))])
 
 
+# ----------------------------------------------------------------------------- the real solids
+
+
+def _in_loop(points, poly):
+    """Which 2-D points lie inside the polygon (crossing number)."""
+    x, y = points[:, :1], points[:, 1:2]
+    x0, y0 = poly[:, 0], poly[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        crossing = ((y0 > y) != (y1 > y)) & (x < x0 + (y - y0) * (x1 - x0) / (y1 - y0))
+    return crossing.sum(axis=1) % 2 == 1
+
+
+def _in_extrusion(ext, points):
+    """Which world points lie inside the extrusion's solid, deeper than TOUCH along its normal."""
+    local = (points - np.array(ext.plane.origin, float)) @ np.array(ext.plane.matrix, float)
+    lo, hi = ext.extent.span()
+    inside = (local[:, 2] > lo + TOUCH) & (local[:, 2] < hi - TOUCH)
+    inside &= _in_loop(local[:, :2], np.array(ext.profile.outer.polygon(), float))
+    for hole in ext.profile.holes:
+        inside &= ~_in_loop(local[:, :2], np.array(hole.polygon(), float))
+    return inside
+
+
+def _surface_points(part):
+    """Points on the part's solid: each outer loop at five heights of its extrusion (cuts left out)."""
+    out = []
+    for e in part.extrusions:
+        if e.operation != "cut":
+            poly = np.array(e.profile.outer.polygon(), float)
+            axes, origin = np.array(e.plane.matrix, float), np.array(e.plane.origin, float)
+            for w in np.linspace(*e.extent.span(), 5):
+                out.append(origin + np.c_[poly, np.full(len(poly), w)] @ axes.T)
+    return np.vstack(out)
+
+
+def _in_part(part, points):
+    inside = np.zeros(len(points), bool)
+    for e in part.extrusions:
+        inside = inside & ~_in_extrusion(e, points) if e.operation == "cut" else inside | _in_extrusion(e, points)
+    return inside
+
+
+def _fused(a, b):
+    """True when parts a and b really overlap (profiles, holes and cuts as they are), so the kernel fuses them."""
+    return bool(_in_part(b, _surface_points(a)).any() or _in_part(a, _surface_points(b)).any())
+
+
 # ----------------------------------------------------------------------------- edits of a part
 
 
@@ -359,9 +405,18 @@ def _extended(part, j, axis, side, amount):
     return program.Part(part.label, part.instance, part.extrusions[:j] + (new,) + part.extrusions[j + 1:])
 
 
-def _valid(parts, category):
+def _valid(old, new, category):
+    """True when part `new` (a change of `old`) passes program.validate. Moves and extents change only
+    origins and distances, so the slow loop checks run only for a part whose profiles changed."""
+    for e in new.extrusions:
+        if not all(math.isfinite(v) and abs(v) <= program.MAX_COORD for v in e.plane.origin + (e.extent.distance, e.extent.distance2)):
+            return False
+        if e.extent.distance < program.MIN_LENGTH or e.extent.type == "two_sided" and e.extent.distance2 < program.MIN_LENGTH:
+            return False
+    if all(a.profile == b.profile for a, b in zip(old.extrusions, new.extrusions)):
+        return True
     try:
-        program.validate(program.Program(category, tuple(parts)))
+        program.validate(program.Program(category, (new,)))
         return True
     except program.ProgramError:
         return False
@@ -384,7 +439,7 @@ class _Links:
         centre = parameters._rotation_centre(prog.symmetry)
         tol = parameters.LINK_TOL
         self.master = {i: masters.get(i, i) for i in range(len(prog.parts))}
-        self.prototypes = prog.parts
+        self.parts = prog.parts
         self.members = {}
         self.signs = {}  # copy -> +1 / -1 / 0 (its own) per number
         self.turns = {}  # copy -> (turn in degrees, origin offsets of its turned extrusions)
@@ -418,7 +473,7 @@ class _Links:
                 continue
             if any(self.turns[p][1] for p in members if p != m):
                 keep[:2] = 0.0
-            for o in _origin_offsets(self.prototypes[m]):
+            for o in _origin_offsets(self.parts[m]):
                 signs = np.array([[self.sign(p, o + a) for a in range(3)] for p in members])
                 keep[(signs > 0).any(axis=0) & (signs < 0).any(axis=0)] = 0.0
         return keep
@@ -458,6 +513,28 @@ class _Links:
 # ----------------------------------------------------------------------------- the scene
 
 
+class _Contacts:
+    """Every slice of every part (`owner`: its part, `row`: id -> index), their stack, and their gaps:
+    exact where the slices' world boxes touch, elsewhere those boxes' gap (a lower bound)."""
+
+    def __init__(self, prisms):
+        self.owner = np.array([i for i, ps in enumerate(prisms) for p in ps for _ in p.slices])
+        self.solids = [s for ps in prisms for p in ps for s in p.slices]
+        self.row = {id(s): n for n, s in enumerate(self.solids)}
+        self.stack = _Stack(self.solids)
+        lo, hi = self.stack.points.min(axis=1), self.stack.points.max(axis=1)
+        gaps = np.maximum(lo[None] - hi[:, None], lo[:, None] - hi[None]).max(axis=2)
+        gaps[self.owner[:, None] == self.owner[None, :]] = np.inf
+        a, b = np.nonzero(np.triu(gaps <= TOUCH, 1))
+        if len(a):
+            gaps[a, b] = gaps[b, a] = _separation(self.stack.take(a), self.stack.take(b), TOUCH)[0]
+        self.gaps = gaps
+        n = len(prisms)
+        self.part_gaps = np.full((n, n), np.inf)
+        np.minimum.at(self.part_gaps, (self.owner[:, None].repeat(len(self.owner), 1),
+                                       self.owner[None, :].repeat(len(self.owner), 0)), gaps)
+
+
 class _Scene:
     """The program being repaired, its parts' prisms, and the report of what was done."""
 
@@ -483,30 +560,18 @@ class _Scene:
     # -- contacts
 
     def _contacts(self):
-        """(owner of every slice, the slices, their stack, slice-to-slice gaps, part-to-part gaps), kept
-        until a change. Gaps are exact where the world boxes touch, elsewhere those boxes' gap (a lower bound)."""
+        """The contacts of every slice, kept until a change (see `_Contacts`)."""
         if self._cache is None:
-            owner = np.array([i for i, ps in enumerate(self.prisms) for p in ps for _ in p.slices])
-            solids = [s for ps in self.prisms for p in ps for s in p.slices]
-            stack = _Stack(solids)
-            lo, hi = stack.points.min(axis=1), stack.points.max(axis=1)
-            gaps = np.maximum(lo[None] - hi[:, None], lo[:, None] - hi[None]).max(axis=2)  # world boxes' gaps
-            gaps[owner[:, None] == owner[None, :]] = np.inf
-            a, b = np.nonzero(np.triu(gaps <= TOUCH, 1))
-            if len(a):
-                gaps[a, b] = gaps[b, a] = _separation(stack.take(a), stack.take(b), TOUCH)[0]
-            part_gaps = np.full((len(self.parts),) * 2, np.inf)
-            np.minimum.at(part_gaps, (owner[:, None].repeat(len(owner), 1), owner[None, :].repeat(len(owner), 0)), gaps)
-            self._cache = owner, solids, stack, gaps, part_gaps
+            self._cache = _Contacts(self.prisms)
         return self._cache
 
     def gap(self, i, k):
         """The exact gap between parts i and k (their nearest slices), kept until a change."""
         if (i, k) not in self._exact:
-            owner, _, stack, _, _ = self._contacts()
-            rows, columns = np.nonzero(owner == i)[0], np.nonzero(owner == k)[0]
+            c = self._contacts()
+            rows, columns = np.nonzero(c.owner == i)[0], np.nonzero(c.owner == k)[0]
             a, b = np.repeat(rows, len(columns)), np.tile(columns, len(rows))
-            self._exact[i, k] = float(np.min(_separation(stack.take(a), stack.take(b))[0]))
+            self._exact[i, k] = float(np.min(_separation(c.stack.take(a), c.stack.take(b))[0]))
         return self._exact[i, k]
 
     def solids(self, i):
@@ -515,13 +580,13 @@ class _Scene:
 
     def touching(self, prism):
         """(owner, slice) of every slice of another part that touches one of the prism's slices."""
-        owner, solids, _, gaps, _ = self._contacts()
-        rows = [n for n, s in enumerate(solids) if any(s is t for t in prism.slices)]
-        return [(int(owner[n]), solids[n]) for n in np.nonzero((gaps[rows] <= TOUCH).any(axis=0))[0]]
+        c = self._contacts()
+        rows = [c.row[id(s)] for s in prism.slices]
+        return [(int(c.owner[n]), c.solids[n]) for n in np.nonzero((c.gaps[rows] <= TOUCH).any(axis=0))[0]]
 
     def part_gaps(self):
         """(n, n) gaps between every two parts (inf on the diagonal): exact up to TOUCH, else lower bounds."""
-        return self._contacts()[4]
+        return self._contacts().part_gaps
 
     def pieces(self):
         """Piece number of every part (parts whose prisms touch are one piece)."""
@@ -540,9 +605,9 @@ class _Scene:
 
     def others(self, exclude):
         """(owner of each, stack) of the slices of the parts not in `exclude`."""
-        owner, _, stack, _, _ = self._contacts()
-        rows = np.array([n for n, k in enumerate(owner) if k not in exclude], int)
-        return owner[rows], stack.take(rows)
+        c = self._contacts()
+        rows = np.array([n for n, k in enumerate(c.owner) if k not in exclude], int)
+        return c.owner[rows], c.stack.take(rows)
 
     def free_end(self, i, prism, axis, side):
         """True when nothing touches the end slab of the prism, and it does not stand on the floor."""
@@ -586,11 +651,12 @@ class _Scene:
 
     # -- applying a change
 
-    def apply(self, changes, entry, must_join=False):
+    def apply(self, changes, entry, must_join=False, keep_contacts=False, attempt=False):
         """Carry `changes` ({part index: new part}) to the linked copies and keep the result if every
         changed part stays valid and the object does not fall apart further (a join must remove a
-        piece); record it in the report either way."""
-        before = self.piece_count()
+        piece; with `keep_contacts`, no changed part may lose a contact). Report a kept change, and a
+        refused one unless it was only an `attempt` (the caller has another way)."""
+        before, touched = self.piece_count(), self.part_gaps() <= TOUCH
         new = {}
         for i, part in changes.items():  # in order: a later part only adds what its links did not carry
             current = new.get(i, _numbers(self.parts[i]))
@@ -598,20 +664,23 @@ class _Scene:
                 new[k] = new.get(k, _numbers(self.parts[k])) + delta
         parts = {k: _with_numbers(self.parts[k], v) for k, v in new.items()}
         entry = dict(entry, parts=sorted(self.parts[k].name for k in changes))
-        if not _valid(parts.values(), self.prog.category):
-            self.skipped.append(dict(entry, reason="a changed part would be invalid"))
+        if not all(_valid(self.parts[k], p, self.prog.category) for k, p in parts.items()):
+            if not attempt:
+                self.skipped.append(dict(entry, reason="a changed part would be invalid"))
             return False
         saved = {k: (self.parts[k], self.prisms[k]) for k in parts}
         for k, p in parts.items():
             self.parts[k], self.prisms[k] = p, _prisms(p)
         self._cache, self._exact = None, {}
         after = self.piece_count()
-        if after > before or (must_join and after == before):
+        lost = keep_contacts and any(np.any(touched[k] & (self.part_gaps()[k] > TOUCH)) for k in parts)
+        if after > before or (must_join and after == before) or lost:
             for k, (p, b) in saved.items():
                 self.parts[k], self.prisms[k] = p, b
             self._cache, self._exact = None, {}
-            self.skipped.append(dict(entry, reason="the pieces would stay apart" if after == before
-                                     else "the object would fall apart"))
+            if not attempt:
+                self.skipped.append(dict(entry, reason="a contact would be lost" if lost else "the pieces would stay apart"
+                                         if after == before else "the object would fall apart"))
             return False
         linked = sorted(self.parts[k].name for k in parts if k not in changes)
         self.changes.append(dict(entry, linked=linked) if linked else entry)
@@ -648,25 +717,44 @@ class _Scene:
             shift = shift - (shift @ v) * v if self.prog.symmetry.type == "reflection" else (shift @ v) * v
         return shift * self.links.shared_axes(group)
 
+    def fusing(self, i, k, make, amount):
+        """(amount, change) for the least of `amount` and a few mm more (up to the gap limit) whose
+        change `make(amount)` ({i: part} or None) really fuses part i with part k: the prisms ignore
+        cuts and holes, and the hull of a curved or concave profile sticks out a little."""
+        for extra in (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0):
+            if extra > self.gap_limit:
+                break
+            change = make(amount + extra)
+            if change is None:
+                return None
+            if _fused(change[i], self.parts[k]):
+                return amount + extra, change
+        return None
+
     # -- rule 1: the floor
 
     def ground(self):
+        """Put floating ground parts on the floor: moved down if they keep every contact so (legs
+        lifted whole), else extended down (legs that stopped short), else moved down anyway."""
         for i in self._floating_ground_parts():
             part, zb = self.parts[i], self.bottom(i)
             if abs(zb) <= TOUCH:
                 continue  # a linked copy's change put it down already
             entry = {"rule": "floor", "why": ("floated %.1f mm above the floor" if zb > 0
                                               else "reached %.1f mm into the floor") % abs(zb)}
+            down = {i: _translated(part, (0.0, 0.0, -zb))}
+            moved = dict(entry, action="translate", mm=_mm(abs(zb)), direction=[0.0, 0.0, -math.copysign(1.0, zb)])
+            if self.apply(down, moved, keep_contacts=True, attempt=True):
+                continue
             prism = min(self.prisms[i], key=lambda b: b.bottom)
             axis = int(np.argmax(np.abs(prism.axes[2])))
             up = prism.axes[2, axis]
             side = -1 if up > 0 else 1
             change = self.extension(i, prism, axis, side, zb / abs(up)) if abs(up) > math.cos(math.radians(45.0)) else None
-            if change and self.apply(change, dict(entry, action="extend", extrusion=prism.extrusion, mm=_mm(zb / abs(up)),
-                                                  direction=_unit(side * prism.axes[:, axis]))):
-                continue
-            self.apply({i: _translated(part, (0.0, 0.0, -zb))},
-                       dict(entry, action="translate", mm=_mm(abs(zb)), direction=[0.0, 0.0, -math.copysign(1.0, zb)]))
+            if not (change and self.apply(change, dict(entry, action="extend", extrusion=prism.extrusion,
+                                                       mm=_mm(zb / abs(up)), direction=_unit(side * prism.axes[:, axis])),
+                                          attempt=True)):
+                self.apply(down, moved)
 
     def carry(self):
         """A ground part on the floor reaches up to the part right above it, unless a part caps its top
@@ -744,14 +832,14 @@ class _Scene:
         if found is None:
             return
         reach, target = found
-        entry = {"rule": rule, "action": "extend", "extrusion": prism.extrusion, "mm": _mm(reach + OVERLAP),
-                 "direction": _unit(side * prism.axes[:, axis]),
-                 "why": "its end stopped %.1f mm short of %s" % (reach, self.parts[owners[rows[target]]].name)}
-        change = self.extension(i, prism, axis, side, reach + OVERLAP)
-        if change:
-            self.apply(change, entry)
+        k = int(owners[rows[target]])
+        entry = {"rule": rule, "action": "extend", "extrusion": prism.extrusion, "direction": _unit(side * prism.axes[:, axis]),
+                 "why": "its end stopped %.1f mm short of %s" % (reach, self.parts[k].name)}
+        fused = self.fusing(i, k, lambda amount: self.extension(i, prism, axis, side, amount), reach + OVERLAP)
+        if fused:
+            self.apply(fused[1], dict(entry, mm=_mm(fused[0])))
         else:
-            self.skipped.append(dict(entry, parts=[self.parts[i].name], reason="that end cannot be extended"))
+            self.skipped.append(dict(entry, parts=[self.parts[i].name], reason="that end cannot be extended into it"))
 
     # -- rule 3: one piece
 
@@ -771,8 +859,7 @@ class _Scene:
                 if exact <= self.join_limit and (best is None or exact < best[0]):
                     best = (exact, a, b)
             if best is None:
-                self.skipped.append({"parts": [], "rule": "join", "action": "none",
-                                     "why": "%d pieces remain" % (pieces.max() + 1),
+                self.skipped.append({"parts": [], "rule": "join", "why": "%d pieces remain" % (pieces.max() + 1),
                                      "reason": "no gap up to %.1f mm between them could be closed" % self.join_limit})
                 return
             gap, a, b = best
@@ -788,8 +875,9 @@ class _Scene:
             return sum(np.prod(2 * x.half) for k in np.nonzero(pieces == pieces[i])[0] for x in self.solids(k))
 
         order = sorted(((a, b), (b, a)), key=lambda pair: volume(pair[0]))
-        if not any(self._extend_towards(i, k, why) for i, k in order):
-            self._move_towards(*order[0], pieces, why)
+        if not any(self._extend_towards(i, k, why) for i, k in order) and not self._move_towards(*order[0], pieces, why):
+            self.skipped.append({"parts": sorted((self.parts[a].name, self.parts[b].name)), "rule": "join", "why": why,
+                                 "reason": "no extension or move of the smaller piece joined them"})
 
     def _extend_towards(self, i, k, why):
         for prism in self.prisms[i]:
@@ -803,13 +891,14 @@ class _Scene:
                 if abs(along) < ALIGNED or not self.free_end(i, prism, axis, side):
                     continue
                 rises = self.on_floor(i) and side * prism.axes[2, axis] > ALIGNED
-                if not (member and axis == longest or rises or -side in self.held(prism)[axis]):
-                    continue  # only members, parts held on the far side and parts rising from the floor grow
+                if not (member and axis == longest or rises):
+                    continue  # only members along their length, and parts rising from the floor, grow
                 found = _reach(prism, axis, side, self.solids(k), self.join_limit / abs(along))
-                change = None if found is None else self.extension(i, prism, axis, side, found[0] + OVERLAP)
-                if change and self.apply(change, {"rule": "join", "action": "extend", "extrusion": prism.extrusion,
-                                                  "mm": _mm(found[0] + OVERLAP), "direction": _unit(side * prism.axes[:, axis]),
-                                                  "why": why}, must_join=True):
+                fused = found and self.fusing(i, k, lambda amount: self.extension(i, prism, axis, side, amount),
+                                              found[0] + OVERLAP)
+                if fused and self.apply(fused[1], {"rule": "join", "action": "extend", "extrusion": prism.extrusion,
+                                                   "mm": _mm(fused[0]), "direction": _unit(side * prism.axes[:, axis]),
+                                                   "why": why}, must_join=True, attempt=True):
                     return True
         return False
 
@@ -819,11 +908,14 @@ class _Scene:
         group = [int(p) for p in np.nonzero(pieces == pieces[i])[0]]
         slides = [np.array([1.0, 1.0, 0.0])] if any(self.on_floor(p) for p in group) else []
         for keep in slides + [np.ones(3)]:
-            shift = self.rigid_shift(group, self._shift(i, k, keep))
+            shift = np.round(self.rigid_shift(group, self._shift(i, k, keep)), 6)
             length = float(np.linalg.norm(shift))
-            if length > 0.0 and self.apply({p: _translated(self.parts[p], shift) for p in group},
-                                           {"rule": "join", "action": "translate", "mm": _mm(length),
-                                            "direction": _unit(shift), "why": why}, must_join=True):
+            if length == 0.0:
+                continue
+            unit = shift / length
+            fused = self.fusing(i, k, lambda amount: {p: _translated(self.parts[p], amount * unit) for p in group}, length)
+            if fused and self.apply(fused[1], {"rule": "join", "action": "translate", "mm": _mm(fused[0]),
+                                               "direction": _unit(unit), "why": why}, must_join=True, attempt=True):
                 return True
         return False
 

@@ -1,8 +1,11 @@
-"""From a photo to the square picture the models see: find the object (opencv GrabCut seeded
-from the image border, or the alpha channel of a cut-out), crop a square around it with a
-margin, and resize keeping the aspect ratio. The mask is kept for the overlay.
+"""From a photo to the square picture the models see: find the object (the learned mask head
+refined by opencv GrabCut, GrabCut seeded from the image border where the head's weights are
+missing, or the alpha channel of a cut-out), crop a square around it with a margin, and resize
+keeping the aspect ratio. The mask is kept for the overlay.
 """
 
+import sys
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -42,7 +45,8 @@ def object_mask(rgb):
     height, width = rgb.shape[:2]
     scale = WORK_SIDE / max(height, width)
     small = cv2.resize(rgb, (max(8, round(width * scale)), max(8, round(height * scale))), interpolation=cv2.INTER_AREA)
-    seeds = _seeds(small)
+    head = mask_head()
+    seeds = _seeds(small) if head is None else _head_seeds(head.predict(small))
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     try:
         cv2.grabCut(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), seeds, None, bgd, fgd, GRABCUT_ITERATIONS,
@@ -52,6 +56,38 @@ def object_mask(rgb):
     fg = ((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)).astype(np.uint8)
     fg = _largest_pieces(cv2.morphologyEx(fg, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)))
     return cv2.resize(fg.astype(np.float32), (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
+
+
+# ---- the learned mask head (img2cad.features.mask_head); GrabCut from the border without it ----
+HEAD_SURE, HEAD_LIKELY, HEAD_UNLIKELY = 0.9, 0.5, 0.1  # object probabilities that seed GrabCut
+_heads, _heads_lock = {}, threading.Lock()
+
+
+def mask_head():
+    """The shipped mask head, loaded once per weights stem (None, with one warning on stderr,
+    when its weights are missing or unloadable: object_mask then seeds GrabCut from the border)."""
+    from ..features import mask_head as heads
+
+    stem = heads.DEFAULT_STEM
+    with _heads_lock:
+        if stem not in _heads:
+            try:
+                _heads[stem] = heads.load(stem)
+            except (heads.WeightsError, OSError) as e:
+                print("warning: no mask head, object masks from GrabCut alone (%s)" % e, file=sys.stderr)
+                _heads[stem] = None
+        return _heads[stem]
+
+
+def _head_seeds(probability):
+    """GrabCut's starting labels from the head's probabilities: GrabCut then only moves the
+    uncertain edges onto colour boundaries."""
+    seeds = np.full(probability.shape, cv2.GC_PR_BGD, np.uint8)
+    seeds[probability > HEAD_LIKELY] = cv2.GC_PR_FGD
+    seeds[probability > HEAD_SURE] = cv2.GC_FGD
+    seeds[probability < HEAD_UNLIKELY] = cv2.GC_BGD
+    return seeds
+# ---- end of the mask head ----
 
 
 def _seeds(small):
