@@ -43,7 +43,7 @@ def _moved(part, shift):
 def _shortened(part, by):
     """A one-extrusion vertical leg `by` mm shorter at its top."""
     (e,) = part.extrusions
-    assert e.extent.type == "one_sided" and e.plane.rotation == (0.0, 0.0, 0.0)
+    assert e.extent.type == "one_sided" and e.plane.rotation[1:] == (0.0, 0.0)
     return dataclasses.replace(part, extrusions=(dataclasses.replace(
         e, extent=dataclasses.replace(e.extent, distance=e.extent.distance - by)),))
 
@@ -71,11 +71,11 @@ def test_furniture_that_is_one_piece_is_left_exactly_as_it_is(category):
         assert report["changes"] == [] and report["pieces"] == {"before": 1, "after": 1}
 
 
-@pytest.mark.parametrize("category, seed", [("chair", 3), ("table", 1), ("storagefurniture", 5)])
+@pytest.mark.parametrize("category, seed", [("chair", 3), ("table", 1), ("storagefurniture", 1)])
 def test_legs_lifted_off_the_floor_stand_on_it_again_and_stay_mirrored(category, seed):
     _, prog = sample.draw_program(category, seed)
     legs = [i for i, p in enumerate(prog.parts) if p.label == "leg"]
-    assert len(legs) == 4
+    assert len(legs) >= 4 and prog.symmetry.type == "reflection"
     lifted = prog
     for i in legs:
         lifted = _with_part(lifted, i, _moved(lifted.parts[i], (0.0, 0.0, 30.0)))
@@ -92,7 +92,7 @@ def test_legs_lifted_off_the_floor_stand_on_it_again_and_stay_mirrored(category,
 
 
 def test_a_leg_that_stops_short_of_the_seat_reaches_it_again():
-    _, stool = sample.draw_program("chair", 24)  # a stool whose legs only the seat holds
+    _, stool = sample.draw_program("chair", 68)  # a stool whose legs only the seat holds
     seat, leg = _index(stool, "seat_0"), _index(stool, "leg_0")
     seat_bottom = _z_range(stool.parts[seat])[0]
     gap = 0.04 * _size(stool)  # beyond the #SCC threshold (about 3 % of the size), within the tolerance (5 %)
@@ -157,7 +157,7 @@ def test_a_handle_pulled_off_its_drawer_is_put_back_on_it():
 
 
 def test_gaps_beyond_the_tolerance_are_reported_not_closed():
-    _, stool = sample.draw_program("chair", 24)
+    _, stool = sample.draw_program("chair", 68)
     leg = _index(stool, "leg_0")
     short = _with_part(stool, leg, _shortened(stool.parts[leg], 40.0))
     repaired, report = contacts.repair(short, tolerance=0.01)

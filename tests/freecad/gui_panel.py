@@ -91,6 +91,9 @@ def run():
     count = panel.candidate_list.count()
     check(count == len(panel.reply["candidates"]) >= 1, "%d candidate thumbnail(s) listed" % count)
     check(not panel.candidate_list.item(0).icon().isNull(), "the first candidate has a thumbnail")
+    first = panel.candidate_list.item(0).text()
+    check(panel.params()["fit"] == "fast" and "fit " in first and "%" in first,
+          "each candidate shows how well it fits the photo: %r" % first)
     check(panel.overlay.pixmap() is not None and not panel.overlay.pixmap().isNull(),
           "the model is drawn over the photo")
     panel.overlay.pixmap().save(os.path.join(OUT, "overlay.png"))

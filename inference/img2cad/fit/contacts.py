@@ -18,14 +18,18 @@ with three rules, in this order:
    piece is moved (one on the floor slides along it if that is enough).
 Snapped parts reach OVERLAP mm into what they touch, so the kernel fuses them.
 
-Geometry is each extrusion as a convex prism (a 16-sided hull of its profile times its extent,
-tested by separating axes): no CadQuery here. A change to a part is carried to its copies as
-`parameters.plan` links them (equal numbers stay equal, negated stay negated,
-turned copies turn with it), and a part or piece the program's mirror plane or rotation axis
-maps onto itself only moves in ways that keep it so. A step that would make a part invalid, or
-split the object into more pieces, is undone and reported as skipped.
+Geometry comes from the program's numbers alone, no CadQuery: each extrusion is a convex prism
+(its profile's hull times its extent; a profile its hull fits loosely, an L or a band, is cut in
+slabs first), and contacts are separating-axis tests between prisms. A snap is then checked on
+the real profiles (holes and cuts as they are) and pushed a little deeper where the prism was
+too generous. A change to a part is carried to its copies as `parameters.plan` links them (equal
+numbers stay equal, negated stay negated, turned copies turn with it), and a part or piece the
+program's mirror plane or rotation axis maps onto itself only moves in ways that keep it so. A
+step that would make a part invalid, or split the object into more pieces, is undone and
+reported as skipped.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -43,15 +47,17 @@ END_CAP = 1.0  # mm: the slab at a member's end that must touch something for th
 END_SHARE = 0.25  # a board is held at an end by a part overlapping at most this share of it, in that end's quarter
 MEMBER_RATIO = 3.0  # a prism this many times longer than its next side is a member (leg, rail, slat)
 ALIGNED = math.cos(math.radians(30.0))  # a member this close to the gap's direction is extended
+UPRIGHT = math.cos(math.radians(45.0))  # a sketch axis this close to vertical carries a part up from the floor
 SELF_SYMMETRIC = 0.01  # of the size: a prism centre this close to the mirror plane / axis maps onto itself
 DIRECTIONS = 8  # a profile with this many edge directions or fewer gets a hull along its own edges
 LOOSE_HULL = 1.2  # a profile whose hull is this much larger (an L, a band, an arch) is also cut in slabs
-SLABS = 4  # across its longer side, each with its own hull, for the contact tests
+SLABS = 4  # slabs a loose profile is cut in (and a loose slab again), each with its own hull, for contacts
 MAX_ATTEMPTS = 200  # joining steps tried at most (each accepted one removes a piece)
 SPANNING = {  # boards that span between two supports, and the supports by role (a side and a divider hold alike)
     "chair": ((), {}),
     "table": (("shelf",), {"leg": "leg", "pedestal": "leg"}),
-    "storagefurniture": (("shelf", "bottom", "top", "divider"), {"side_panel": "side", "divider": "side", "frame": "post"}),
+    "storagefurniture": (("shelf", "bottom", "top", "divider"),
+                         {"side_panel": "side", "divider": "side", "frame": "post"}),
 }
 GROUND_LABELS = {
     "chair": {"leg", "foot", "caster"},
@@ -61,9 +67,14 @@ GROUND_LABELS = {
 
 
 def repair(prog, tolerance=TOLERANCE):
-    """(program, report): `prog` with its contacts closed, and what was done (JSON-ready).
+    """(program, report): `prog` with its contacts closed, and what was done.
 
-    The program comes back unchanged (the same object) when nothing needed closing."""
+    `tolerance` is the share of the object's largest side up to which a gap counts as a contact
+    to close (see the module docstring for the floor and joining limits). The program comes back
+    unchanged (the same object) when nothing needed closing. The report is JSON-ready:
+    {"changes": [{"parts", "rule" (floor, carry, end, join), "action" (extend, translate), "mm",
+    "direction", "why", "extrusion"?, "linked"? (copies that followed)}], "skipped": [{..., "reason"}],
+    "pieces": {"before", "after"}} (pieces as the prisms see them)."""
     scene = _Scene(prog, tolerance)
     before = scene.piece_count()
     scene.ground()
@@ -77,8 +88,7 @@ def repair(prog, tolerance=TOLERANCE):
 
 # ----------------------------------------------------------------------------- prisms
 
-_ANGLES = np.radians(np.arange(16) * 22.5)  # the hull's side normals when the profile has many edge directions
-_CORNERS = np.array([(x, y, z) for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+_ANGLES = np.radians(np.arange(8) * 22.5)  # the hull's side normals (and their opposites) for many-sided profiles
 
 
 class _Prism:
@@ -122,39 +132,70 @@ class _Prism:
         return _Prism(self.extrusion, self.origin, self.axes, local, self.sides)
 
 
-def _hull(poly, lo, hi):
-    """((32, 3) corners in the sketch frame, (8,) side normal angles) of the hull of `poly` from lo to
-    hi along the normal: sides along its own edge directions if it has few, else every 22.5 degrees.
-    Corners and angles are padded by repeats (harmless to the separating-axis test)."""
-    edges = np.roll(poly, -1, axis=0) - poly
+def _hull(poly):
+    """((16, 2) corners, (8,) side normal angles) of the hull of `poly`: sides along its own edge
+    directions if it has few, else every 22.5 degrees. Both are padded by repeats (harmless to the
+    separating-axis test)."""
+    edges = np.concatenate([poly[1:], poly[:1]]) - poly
     edges = edges[np.hypot(edges[:, 0], edges[:, 1]) > 1e-6]
     own = np.unique(np.round(np.mod(np.arctan2(edges[:, 1], edges[:, 0]) + np.pi / 2, np.pi), 9))
-    sides = own if 2 <= len(own) <= DIRECTIONS else _ANGLES[:8]
+    sides = own if 2 <= len(own) <= DIRECTIONS else _ANGLES
     angles = np.sort(np.concatenate([sides, sides + np.pi]))
     n = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # outward normals, counter-clockwise
-    h, k = (poly @ n.T).max(axis=0), np.roll(np.arange(len(n)), -1)  # support of each side; the next side
-    det = n[:, 0] * n[k, 1] - n[:, 1] * n[k, 0]
-    corners = np.stack([h * n[k, 1] - h[k] * n[:, 1], h[k] * n[:, 0] - h * n[k, 0]], axis=1) / det[:, None]
+    h = (poly @ n.T).max(axis=0)  # how far each side lies out
+    n1, h1 = np.concatenate([n[1:], n[:1]]), np.concatenate([h[1:], h[:1]])  # the next side
+    det = n[:, 0] * n1[:, 1] - n[:, 1] * n1[:, 0]
+    corners = np.stack([h * n1[:, 1] - h1 * n[:, 1], h1 * n[:, 0] - h * n1[:, 0]], axis=1) / det[:, None]
     corners = np.vstack([corners, np.repeat(corners[-1:], 16 - len(corners), axis=0)])
+    return corners, np.concatenate([sides, np.repeat(sides[-1:], 8 - len(sides))])
+
+
+def _lifted(corners, lo, hi):
+    """(32, 3) sketch-frame corners of the prism of 2-D `corners` from lo to hi along the normal."""
     out = np.empty((32, 3))
     out[:16, :2], out[16:, :2], out[:16, 2], out[16:, 2] = corners, corners, lo, hi
-    return out, np.concatenate([sides, np.repeat(sides[-1:], 8 - len(sides))])
+    return out
+
+
+@functools.lru_cache(maxsize=4096)
+def _outlines(loop):
+    """(polygon, its hull, the hulls of its pieces or None) of an outer loop in its sketch plane, kept:
+    copies share profiles, and the fit repairs the same program again and again."""
+    poly = np.array(loop.polygon(), float)
+    pieces = _pieces(poly)
+    return poly, _hull(poly), [_hull(piece) for piece in pieces] if len(pieces) > 1 else None
 
 
 def _area(poly):
-    return 0.5 * abs(float(poly[:, 0] @ np.roll(poly[:, 1], -1) - poly[:, 1] @ np.roll(poly[:, 0], -1)))
+    x, y = poly[:, 0], poly[:, 1]
+    return 0.5 * abs(float(x @ np.concatenate([y[1:], y[:1]]) - y @ np.concatenate([x[1:], x[:1]])))
 
 
 def _clipped(poly, axis, value, side):
     """The polygon's part where side * (coordinate `axis` - value) >= 0 (Sutherland-Hodgman)."""
-    out, d = [], side * (poly[:, axis] - value)
-    for k in range(len(poly)):
-        n = (k + 1) % len(poly)
-        if d[k] >= 0:
-            out.append(poly[k])
-        if d[k] * d[n] < 0:
-            out.append(poly[k] + (poly[n] - poly[k]) * d[k] / (d[k] - d[n]))
-    return np.array(out).reshape(-1, 2)
+    d = side * (poly[:, axis] - value)
+    following, d_next = np.concatenate([poly[1:], poly[:1]]), np.concatenate([d[1:], d[:1]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        crossing = poly + (following - poly) * (d / (d - d_next))[:, None]
+    points = np.stack([poly, crossing], axis=1).reshape(-1, 2)  # each corner, then where its edge crosses
+    keep = np.stack([d >= 0, d * d_next < 0], axis=1).reshape(-1)
+    return points[keep]
+
+
+def _pieces(poly, depth=2):
+    """The polygon, or when its hull fits it loosely (an L, a band) SLABS slabs of it across the axis
+    whose slabs fit best, each cut again the same way down to `depth` levels."""
+    if depth == 0 or _area(_hull(poly)[0]) <= LOOSE_HULL * _area(poly):
+        return [poly]
+    best = None
+    for axis in (0, 1):
+        cuts = np.linspace(poly[:, axis].min(), poly[:, axis].max(), SLABS + 1)
+        slabs = [_clipped(_clipped(poly, axis, a, 1), axis, b, -1) for a, b in zip(cuts[:-1], cuts[1:])]
+        slabs = [slab for slab in slabs if len(slab) >= 3 and _area(slab) > 0]
+        spread = sum(_area(_hull(slab)[0]) for slab in slabs)
+        if best is None or spread < best[0]:
+            best = (spread, slabs)
+    return [piece for slab in best[1] for piece in _pieces(slab, depth - 1)]
 
 
 def _prisms(part):
@@ -162,18 +203,13 @@ def _prisms(part):
     for j, ext in enumerate(part.extrusions):
         if ext.operation == "cut":
             continue
-        poly = np.array(ext.profile.outer.polygon(), float)
+        poly, (corners, sides), pieces = _outlines(ext.profile.outer)
         lo, hi = ext.extent.span()
         axes, origin = np.array(ext.plane.matrix, float), np.array(ext.plane.origin, float)
-        local, sides = _hull(poly, lo, hi)
-        slices = None
-        if _area(local[:16, :2]) > LOOSE_HULL * _area(poly):
-            axis = int(np.argmax(poly.max(axis=0) - poly.min(axis=0)))
-            cuts = np.linspace(poly[:, axis].min(), poly[:, axis].max(), SLABS + 1)
-            slabs = [_clipped(_clipped(poly, axis, a, 1), axis, b, -1) for a, b in zip(cuts[:-1], cuts[1:])]
-            slices = [_Prism(j, origin, axes, *_hull(slab, lo, hi)) for slab in slabs if len(slab) >= 3]
+        slices = [_Prism(j, origin, axes, _lifted(c, lo, hi), a) for c, a in pieces] if pieces else None
         z = origin[2] + poly @ axes[2, :2]
-        out.append(_Prism(j, origin, axes, local, sides, float(z.min() + min(lo * axes[2, 2], hi * axes[2, 2])), slices))
+        bottom = float(z.min() + min(lo * axes[2, 2], hi * axes[2, 2]))
+        out.append(_Prism(j, origin, axes, _lifted(corners, lo, hi), sides, bottom, slices))
     return out
 
 
@@ -199,7 +235,8 @@ class _Stack:
 
     def __init__(self, prisms=(), **arrays):
         for name, shape in zip(self.FIELDS, ((3,), (3, 3), (3,), (32, 3), (9, 3), (9, 3))):
-            setattr(self, name, arrays[name] if arrays else np.array([getattr(p, name) for p in prisms]).reshape((-1,) + shape))
+            value = arrays[name] if arrays else np.array([getattr(p, name) for p in prisms]).reshape((-1,) + shape)
+            setattr(self, name, value)
 
     def __len__(self):
         return len(self.centre)
@@ -211,7 +248,8 @@ class _Stack:
 def _box_separation(a, b):
     """Separating-axis test of the bounding boxes of prism pairs (stacks a, b): a lower bound of their gap."""
     r1, r2 = a.axes, b.axes
-    axes = np.concatenate([np.swapaxes(r1, 1, 2), np.swapaxes(r2, 1, 2), _cross(np.swapaxes(r1, 1, 2), np.swapaxes(r2, 1, 2))], 1)
+    rows1, rows2 = np.swapaxes(r1, 1, 2), np.swapaxes(r2, 1, 2)  # the boxes' axes as rows
+    axes = np.concatenate([rows1, rows2, _cross(rows1, rows2)], axis=1)
     norm = np.sqrt((axes * axes).sum(axis=2))
     axes = axes / np.where(norm > 1e-3, norm, 1.0)[..., None]
     along = (axes @ (b.centre - a.centre)[:, :, None])[..., 0]
@@ -332,7 +370,7 @@ def _origin_offsets(part):
     offsets, k = [], 0
     for e in part.extrusions:
         offsets.append(k)
-        k += 8 + sum(3 if isinstance(c, (program.Circle, program.Arc)) else 2 for lp in e.profile.loops for c in lp.curves)
+        k += 8 + sum(2 if isinstance(c, program.Line) else 3 for lp in e.profile.loops for c in lp.curves)
     return offsets
 
 
@@ -359,7 +397,8 @@ def _with_numbers(part, values):
                 else:
                     curves.append(program.Line(take(2)))
             loops.append(program.Loop(None if loop.is_circle else curves[-1].end, tuple(curves)))
-        extrusions.append(program.Extrusion(program.Plane(origin, rotation), program.Profile(loops[0], tuple(loops[1:])),
+        profile = program.Profile(loops[0], tuple(loops[1:]))
+        extrusions.append(program.Extrusion(program.Plane(origin, rotation), profile,
                                             program.Extent(e.extent.type, d1, d2), e.operation))
     return program.Part(part.label, part.instance, tuple(extrusions))
 
@@ -409,9 +448,11 @@ def _valid(old, new, category):
     """True when part `new` (a change of `old`) passes program.validate. Moves and extents change only
     origins and distances, so the slow loop checks run only for a part whose profiles changed."""
     for e in new.extrusions:
-        if not all(math.isfinite(v) and abs(v) <= program.MAX_COORD for v in e.plane.origin + (e.extent.distance, e.extent.distance2)):
+        numbers = e.plane.origin + (e.extent.distance, e.extent.distance2)
+        if not all(math.isfinite(v) and abs(v) <= program.MAX_COORD for v in numbers):
             return False
-        if e.extent.distance < program.MIN_LENGTH or e.extent.type == "two_sided" and e.extent.distance2 < program.MIN_LENGTH:
+        too_short = e.extent.distance < program.MIN_LENGTH
+        if too_short or e.extent.type == "two_sided" and e.extent.distance2 < program.MIN_LENGTH:
             return False
     if all(a.profile == b.profile for a, b in zip(old.extrusions, new.extrusions)):
         return True
@@ -545,7 +586,7 @@ class _Scene:
         self.links = _Links(prog)
         self.changes, self.skipped = [], []
         self._cache, self._exact = None, {}
-        corners = np.array([b.centre + b.axes @ (b.half * s) for bs in self.prisms for b in bs for s in _CORNERS])
+        corners = np.vstack([p.points for ps in self.prisms for p in ps])
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         self.size = float(max(hi - lo))
         self.gap_limit = tolerance * self.size
@@ -633,7 +674,8 @@ class _Scene:
 
     def held(self, prism):
         """Per axis, the halves of the prism (-1, +1) that something holds: a touching part or the floor."""
-        return [{s for lo, hi, _ in spans for s in (-1, 1) if max(s * lo, s * hi) > 0} for spans, _ in self._spans(prism)]
+        return [{s for lo, hi, _ in spans for s in (-1, 1) if max(s * lo, s * hi) > 0}
+                for spans, _ in self._spans(prism)]
 
     def end_holds(self, prism, roles):
         """Per axis, {end (-1, +1): roles of the supports that hold the prism by overlapping a short stretch
@@ -679,8 +721,9 @@ class _Scene:
                 self.parts[k], self.prisms[k] = p, b
             self._cache, self._exact = None, {}
             if not attempt:
-                self.skipped.append(dict(entry, reason="a contact would be lost" if lost else "the pieces would stay apart"
-                                         if after == before else "the object would fall apart"))
+                reason = ("a contact would be lost" if lost else
+                          "the pieces would stay apart" if after == before else "the object would fall apart")
+                self.skipped.append(dict(entry, reason=reason))
             return False
         linked = sorted(self.parts[k].name for k in parts if k not in changes)
         self.changes.append(dict(entry, linked=linked) if linked else entry)
@@ -750,10 +793,10 @@ class _Scene:
             axis = int(np.argmax(np.abs(prism.axes[2])))
             up = prism.axes[2, axis]
             side = -1 if up > 0 else 1
-            change = self.extension(i, prism, axis, side, zb / abs(up)) if abs(up) > math.cos(math.radians(45.0)) else None
-            if not (change and self.apply(change, dict(entry, action="extend", extrusion=prism.extrusion,
-                                                       mm=_mm(zb / abs(up)), direction=_unit(side * prism.axes[:, axis])),
-                                          attempt=True)):
+            change = self.extension(i, prism, axis, side, zb / abs(up)) if abs(up) > UPRIGHT else None
+            extended = dict(entry, action="extend", extrusion=prism.extrusion, mm=_mm(zb / abs(up)),
+                            direction=_unit(side * prism.axes[:, axis]))
+            if not (change and self.apply(change, extended, attempt=True)):
                 self.apply(down, moved)
 
     def carry(self):
@@ -766,7 +809,7 @@ class _Scene:
             prism = max(self.prisms[i], key=lambda b: float(b.centre[2] + np.abs(b.axes[2]) @ b.half))
             axis = int(np.argmax(np.abs(prism.axes[2])))
             side = 1 if prism.axes[2, axis] > 0 else -1
-            if abs(prism.axes[2, axis]) > math.cos(math.radians(45.0)) and not self.capped(prism, axis, side):
+            if abs(prism.axes[2, axis]) > UPRIGHT and not self.capped(prism, axis, side):
                 self._land(i, prism, axis, side, lambda k: True, "carry")
 
     def capped(self, prism, axis, side):
@@ -790,7 +833,8 @@ class _Scene:
             part, zb = self.parts[i], self.bottom(i)
             if part.label not in labels or not TOUCH < abs(zb) <= self.floor_limit:
                 continue
-            if any(self.parts[k].label in labels and self.bottom(k) < zb - TOUCH for k in np.nonzero(gaps[i] <= TOUCH)[0]):
+            touching = np.nonzero(gaps[i] <= TOUCH)[0]
+            if any(self.parts[k].label in labels and self.bottom(k) < zb - TOUCH for k in touching):
                 continue  # carried by a ground part under it (a trestle's leg on its foot)
             sibling_down = any(p.label == part.label and self.on_floor(k) for k, p in enumerate(self.parts) if k != i)
             if sibling_down or not any(self.parts[k].label in labels and self.on_floor(k)
@@ -833,7 +877,8 @@ class _Scene:
             return
         reach, target = found
         k = int(owners[rows[target]])
-        entry = {"rule": rule, "action": "extend", "extrusion": prism.extrusion, "direction": _unit(side * prism.axes[:, axis]),
+        entry = {"rule": rule, "action": "extend", "extrusion": prism.extrusion,
+                 "direction": _unit(side * prism.axes[:, axis]),
                  "why": "its end stopped %.1f mm short of %s" % (reach, self.parts[k].name)}
         fused = self.fusing(i, k, lambda amount: self.extension(i, prism, axis, side, amount), reach + OVERLAP)
         if fused:
@@ -852,7 +897,8 @@ class _Scene:
                 return
             near = (gaps <= self.join_limit) & (pieces[:, None] != pieces[None, :])
             best = None  # the nearest pair by exact gap; the gaps in `gaps` are lower bounds
-            for bound, a, b in sorted((gaps[a, b], a, b) for a, b in zip(*np.nonzero(near)) if a < b and (a, b) not in tried):
+            bounds = sorted((gaps[a, b], a, b) for a, b in zip(*np.nonzero(near)) if a < b and (a, b) not in tried)
+            for bound, a, b in bounds:
                 if best is not None and bound >= best[0]:
                     break
                 exact = self.gap(a, b)
@@ -875,7 +921,8 @@ class _Scene:
             return sum(np.prod(2 * x.half) for k in np.nonzero(pieces == pieces[i])[0] for x in self.solids(k))
 
         order = sorted(((a, b), (b, a)), key=lambda pair: volume(pair[0]))
-        if not any(self._extend_towards(i, k, why) for i, k in order) and not self._move_towards(*order[0], pieces, why):
+        joined = any(self._extend_towards(i, k, why) for i, k in order) or self._move_towards(*order[0], pieces, why)
+        if not joined:
             self.skipped.append({"parts": sorted((self.parts[a].name, self.parts[b].name)), "rule": "join", "why": why,
                                  "reason": "no extension or move of the smaller piece joined them"})
 
@@ -913,7 +960,8 @@ class _Scene:
             if length == 0.0:
                 continue
             unit = shift / length
-            fused = self.fusing(i, k, lambda amount: {p: _translated(self.parts[p], amount * unit) for p in group}, length)
+            fused = self.fusing(i, k, lambda amount: {p: _translated(self.parts[p], amount * unit) for p in group},
+                                length)
             if fused and self.apply(fused[1], {"rule": "join", "action": "translate", "mm": _mm(fused[0]),
                                                "direction": _unit(unit), "why": why}, must_join=True, attempt=True):
                 return True
