@@ -102,10 +102,17 @@ def test_a_photo_without_an_object_mask_is_answered_unfitted():
 def test_candidates_are_ranked_by_how_well_they_fit_and_say_so():
     truth = styled("table", "dining")
     wrong = styled("table", "coffee")
+    mask = photo_mask(truth)
     ranked = pipeline.rank([pipeline.Candidate(wrong, "library", 0.0), pipeline.Candidate(truth, "library", -1.0)],
-                           photo_mask(truth), "fast", fitted=1)
-    assert ranked[0].program.parts == truth.parts or ranked[0].score > 0.95
+                           mask, "fast")
+    assert ranked[0].program.parts == truth.parts  # the prior choice gave way to a clearly better silhouette
     fit = ranked[0].program.metadata["fit"]
-    assert fit["status"] in ("fitted", "screened") and fit["iou"] == pytest.approx(ranked[0].score, abs=1e-4)
+    assert fit["status"] == "screened" and fit["iou"] > ranked[1].program.metadata["fit"]["iou"] + pipeline.CHALLENGER_MARGIN
     assert ranked[0].score >= ranked[1].score
+    close = pipeline.rank([pipeline.Candidate(truth, "library", 0.0), pipeline.Candidate(stretched(truth, (0.02, 0, 0)),
+                                                                                         "library", -1.0)], mask, "fast")
+    assert close[0].program.parts == truth.parts  # a near tie keeps the prior choice
+    full = pipeline.rank([pipeline.Candidate(stretched(truth, (0.3, 0, 0)), "library", 0.0)], mask, "full")
+    assert full[0].program.metadata["fit"]["status"] == "fitted"
+    assert full[0].program.metadata["fit"]["iou"] >= full[0].program.metadata["fit"]["start_iou"] + pipeline.FIT_GAIN
     program.from_dict(program.to_dict(ranked[0].program))  # the metadata is a valid program field

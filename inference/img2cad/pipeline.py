@@ -5,11 +5,12 @@ Candidates come from every source, each recorded in its program's `metadata.cand
 - "structure": stage 2's sample for each of stage 1's top structures (the paper's pipeline);
 - "library": the nearest training programs by frozen image embedding (library.py), as they are;
 - "library-structure": stage 2's sample for the structures of the nearest few of those.
-Every candidate's contacts are repaired (fit.contacts). With `fit` on, each is drawn
-against the photo's object mask from its best camera (the screen), the best few are fitted
-(camera and attributes, fit.fitting), and all are ranked by the IoU of their own silhouette;
-`metadata.fit` records the IoU, the camera and what was done. With `fit` off, or without a
-mask, the order is stage 1's, then the library's, and `metadata.fit.status` says why.
+Every candidate's contacts are repaired (fit.contacts). The prior order is the nearest
+library program, stage 2's samples, then the other library programs. With `fit` on, each is
+drawn against the photo's object mask from its best camera (the screen) and the order is
+revised by mask IoU (`rank`); fit full also fits the best one's camera and attributes
+(fit.fitting). `metadata.fit` records the IoU, the camera and what was done; with `fit` off,
+or without a mask, the prior order stands and `metadata.fit.status` says why.
 """
 
 import contextlib
@@ -22,7 +23,9 @@ from freecad_img2cad import program, structure
 from .fit import contacts, fitting
 from .stage2 import TEMPERATURE
 
-FIT_MODES = ("off", "fast", "full")
+FIT_MODES = ("off", "fast", "full")  # fast: screen and rank; full: also fit the best candidate's attributes
+CHALLENGER_MARGIN = 0.08  # mask IoU another candidate needs over the prior choice to replace it
+FIT_GAIN = 0.02  # mask IoU an attribute fit must gain to be kept
 SOURCES = ("structure", "library", "library-structure")
 
 
@@ -37,7 +40,7 @@ class Options:
     temperature: float = TEMPERATURE
     seed: int = 0
     fit: str = "fast"
-    fitted: int = 2  # candidates (best screened first) that get the attribute fit
+    fitted: int = 1  # candidates (best screened first) whose attributes mode full fits
     sources: tuple = SOURCES
 
 
@@ -153,8 +156,9 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
                 candidates.append(_candidate(prog, source, ident, place))
             progress("assemble", 0.2 + 0.3 * (number + 1) / len(pool),
                      "stage 2: %d of %d structure(s)" % (number + 1, len(pool)))
-    if "library" in options.sources:
-        candidates.extend(_candidate(prog, "library", ident, place) for place, (prog, ident, _) in enumerate(neighbours))
+    if "library" in options.sources:  # the nearest program is the prior choice: it goes first
+        retrieved = [_candidate(prog, "library", ident, place) for place, (prog, ident, _) in enumerate(neighbours)]
+        candidates = retrieved[:1] + candidates + retrieved[1:]
     with timer("contacts"):
         candidates = [repaired(c) for c in candidates]
     if not candidates:
@@ -164,9 +168,15 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
     return ranked, report
 
 
-def rank(candidates, mask, mode, fitted=2, check=None, progress=None):
-    """The candidates ordered by how well they fit `mask`: every one screened (its best
-    camera), the best `fitted` fitted (mode fast or full); mode off or no mask keeps the order."""
+def rank(candidates, mask, mode, fitted=1, check=None, progress=None):
+    """The candidates ordered by how well they fit `mask`. Each is screened: drawn from its best
+    camera and scored by mask IoU. The first candidate is the prior choice (the nearest library
+    program, else stage 1's best) and another one replaces it only when its silhouette is
+    better by CHALLENGER_MARGIN: on our benchmark a silhouette from one view, against a
+    mask found by GrabCut, picks worse among similar programs than the image embedding does,
+    and better among dissimilar ones. Mode full then fits the best `fitted` (camera and
+    attributes, fit.fitting), kept when the IoU gains FIT_GAIN. Mode off, or no mask, keeps
+    the order and says so in each program's metadata.fit."""
     progress = progress or (lambda *a, **k: None)
     if mode == "off" or mask is None or not mask.any():
         status = "off" if mode == "off" else "unfitted: the photo has no object mask"
@@ -178,20 +188,22 @@ def rank(candidates, mask, mode, fitted=2, check=None, progress=None):
     for k, c in enumerate(candidates):
         iou, found = fitting.screen(c.program, target, view, check)
         view = view if view is not None else found
-        c.score = iou
+        c.score = iou - (CHALLENGER_MARGIN if k else 0.0)
         _mark(c, {"status": "screened", "mode": mode, "iou": round(iou, 4), "camera": [round(float(v), 4) for v in found]})
-        progress("fit", 0.5 + 0.2 * (k + 1) / len(candidates), "screened %d of %d" % (k + 1, len(candidates)))
+        progress("fit", 0.5 + 0.3 * (k + 1) / len(candidates), "screened %d of %d" % (k + 1, len(candidates)))
     candidates.sort(key=lambda c: -c.score)
-    for k, c in enumerate(candidates[:fitted]):
-        done = fitting.fit(c.program, target, mode, c.program.metadata["fit"]["camera"], check, seed=k)
-        if done.iou >= c.score:
-            c.program = _with_metadata(done.program, c.program.metadata)
-            c.score = done.iou
-            _mark(c, {"status": "fitted", "mode": mode, "iou": round(done.iou, 4),
-                      "start_iou": round(done.start_iou, 4), "camera": [round(v, 4) for v in done.view],
-                      "evaluations": done.evaluations})
-        progress("fit", 0.7 + 0.3 * (k + 1) / fitted, "fitted %d of %d" % (k + 1, fitted))
-    candidates.sort(key=lambda c: -c.score)
+    if mode == "full":
+        for k, c in enumerate(candidates[:fitted]):
+            screened = c.program.metadata["fit"]
+            done = fitting.fit(c.program, target, mode, screened["camera"], check, seed=k)
+            if done.iou >= screened["iou"] + FIT_GAIN:
+                c.program = _with_metadata(done.program, c.program.metadata)
+                c.score += done.iou - screened["iou"]
+                _mark(c, {"status": "fitted", "mode": mode, "iou": round(done.iou, 4),
+                          "start_iou": round(done.start_iou, 4), "camera": [round(v, 4) for v in done.view],
+                          "evaluations": done.evaluations})
+            progress("fit", 0.8 + 0.2 * (k + 1) / fitted, "fitted %d of %d" % (k + 1, fitted))
+        candidates.sort(key=lambda c: -c.score)
     return candidates
 
 

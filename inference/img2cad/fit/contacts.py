@@ -317,23 +317,44 @@ def _in_extrusion(ext, points):
     """Which world points lie inside the extrusion's solid, deeper than TOUCH along its normal."""
     local = (points - np.array(ext.plane.origin, float)) @ np.array(ext.plane.matrix, float)
     lo, hi = ext.extent.span()
-    inside = (local[:, 2] > lo + TOUCH) & (local[:, 2] < hi - TOUCH)
-    inside &= _in_loop(local[:, :2], np.array(ext.profile.outer.polygon(), float))
+    outer = _outlines(ext.profile.outer)[0]
+    near = ((local[:, 2] > lo + TOUCH) & (local[:, 2] < hi - TOUCH)
+            & np.all((local[:, :2] >= outer.min(axis=0)) & (local[:, :2] <= outer.max(axis=0)), axis=1))
+    rows = np.nonzero(near)[0]
+    inside = _in_loop(local[rows, :2], outer)
     for hole in ext.profile.holes:
-        inside &= ~_in_loop(local[:, :2], np.array(hole.polygon(), float))
-    return inside
+        inside &= ~_in_loop(local[rows, :2], np.array(hole.polygon(), float))
+    out = np.zeros(len(points), bool)
+    out[rows[inside]] = True
+    return out
 
 
-def _surface_points(part):
-    """Points on the part's solid: each outer loop at five heights of its extrusion (cuts left out)."""
+def _surface_points(part, spacing, lo, hi):
+    """Points on the part's solid about `spacing` apart (its outer loops, edges cut finer, at heights
+    along the extent), near the box lo..hi only, and not inside the part's own cuts."""
+    box = np.array([[(lo, hi)[x][0], (lo, hi)[y][1], (lo, hi)[z][2]] for x in (0, 1) for y in (0, 1) for z in (0, 1)])
     out = []
     for e in part.extrusions:
-        if e.operation != "cut":
-            poly = np.array(e.profile.outer.polygon(), float)
-            axes, origin = np.array(e.plane.matrix, float), np.array(e.plane.origin, float)
-            for w in np.linspace(*e.extent.span(), 5):
-                out.append(origin + np.c_[poly, np.full(len(poly), w)] @ axes.T)
-    return np.vstack(out)
+        if e.operation == "cut":
+            continue
+        axes, origin = np.array(e.plane.matrix, float), np.array(e.plane.origin, float)
+        near = (box - origin) @ axes  # the box in the sketch frame
+        near_lo, near_hi = near.min(axis=0) - spacing, near.max(axis=0) + spacing
+        poly = _outlines(e.profile.outer)[0]
+        following = np.concatenate([poly[1:], poly[:1]])
+        steps = np.ceil(np.hypot(*(following - poly).T) / spacing).astype(int)
+        ring = np.vstack([a + (b - a) * (np.arange(n) / n)[:, None] for a, b, n in zip(poly, following, steps)])
+        ring = ring[np.all((ring >= near_lo[:2]) & (ring <= near_hi[:2]), axis=1)]
+        bottom, top = e.extent.span()
+        heights = np.linspace(bottom, top, int(np.ceil((top - bottom) / spacing)) + 1)
+        heights = heights[(heights >= near_lo[2]) & (heights <= near_hi[2])]
+        local = np.c_[np.repeat(ring, len(heights), axis=0), np.tile(heights, len(ring))]
+        out.append(origin + local @ axes.T)
+    points = np.vstack(out)
+    for e in part.extrusions:
+        if e.operation == "cut":
+            points = points[~_in_extrusion(e, points)]
+    return points
 
 
 def _in_part(part, points):
@@ -344,8 +365,14 @@ def _in_part(part, points):
 
 
 def _fused(a, b):
-    """True when parts a and b really overlap (profiles, holes and cuts as they are), so the kernel fuses them."""
-    return bool(_in_part(b, _surface_points(a)).any() or _in_part(a, _surface_points(b)).any())
+    """True when parts a and b really overlap (profiles, holes and cuts as they are), so the kernel
+    fuses them: a point of one, sampled at half the thinnest side of either, lies inside the other."""
+    prisms = _prisms(a) + _prisms(b)
+    spacing = max(0.5, min(float(p.half.min()) for p in prisms))
+    boxes = [np.vstack([p.points for p in _prisms(part)]) for part in (a, b)]
+    (lo_a, hi_a), (lo_b, hi_b) = ((q.min(axis=0) - spacing, q.max(axis=0) + spacing) for q in boxes)
+    return bool(_in_part(b, _surface_points(a, spacing, lo_b, hi_b)).any()
+                or _in_part(a, _surface_points(b, spacing, lo_a, hi_a)).any())
 
 
 # ----------------------------------------------------------------------------- edits of a part
@@ -556,9 +583,11 @@ class _Links:
 
 class _Contacts:
     """Every slice of every part (`owner`: its part, `row`: id -> index), their stack, and their gaps:
-    exact where the slices' world boxes touch, elsewhere those boxes' gap (a lower bound)."""
+    exact where the slices' world boxes touch, elsewhere those boxes' gap (a lower bound). Prisms
+    ignore cuts, so two touching parts of which one has cuts (a handle in a drawer's recess) are
+    checked on the real solids."""
 
-    def __init__(self, prisms):
+    def __init__(self, parts, prisms):
         self.owner = np.array([i for i, ps in enumerate(prisms) for p in ps for _ in p.slices])
         self.solids = [s for ps in prisms for p in ps for s in p.slices]
         self.row = {id(s): n for n, s in enumerate(self.solids)}
@@ -569,11 +598,18 @@ class _Contacts:
         a, b = np.nonzero(np.triu(gaps <= TOUCH, 1))
         if len(a):
             gaps[a, b] = gaps[b, a] = _separation(self.stack.take(a), self.stack.take(b), TOUCH)[0]
-        self.gaps = gaps
         n = len(prisms)
         self.part_gaps = np.full((n, n), np.inf)
         np.minimum.at(self.part_gaps, (self.owner[:, None].repeat(len(self.owner), 1),
                                        self.owner[None, :].repeat(len(self.owner), 0)), gaps)
+        cut = [any(e.operation == "cut" for e in p.extrusions) for p in parts]
+        for i, k in zip(*np.nonzero(np.triu(self.part_gaps <= TOUCH, 1))):
+            if (cut[i] or cut[k]) and not _fused(parts[i], parts[k]):
+                self.part_gaps[i, k] = self.part_gaps[k, i] = 2 * TOUCH  # apart, a little
+                for rows, columns in ((i, k), (k, i)):
+                    block = np.ix_(self.owner == rows, self.owner == columns)
+                    gaps[block] = np.maximum(gaps[block], 2 * TOUCH)
+        self.gaps = gaps
 
 
 class _Scene:
@@ -603,7 +639,7 @@ class _Scene:
     def _contacts(self):
         """The contacts of every slice, kept until a change (see `_Contacts`)."""
         if self._cache is None:
-            self._cache = _Contacts(self.prisms)
+            self._cache = _Contacts(self.parts, self.prisms)
         return self._cache
 
     def gap(self, i, k):

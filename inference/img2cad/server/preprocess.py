@@ -48,6 +48,7 @@ def object_mask(rgb):
     head = mask_head()
     seeds = _seeds(small) if head is None else _head_seeds(head.predict(small))
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's per-thread generator: the same photo, the same mask
     try:
         cv2.grabCut(cv2.cvtColor(small, cv2.COLOR_RGB2BGR), seeds, None, bgd, fgd, GRABCUT_ITERATIONS,
                     cv2.GC_INIT_WITH_MASK)
