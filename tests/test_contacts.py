@@ -52,6 +52,15 @@ def _index(prog, name):
     return [p.name for p in prog.parts].index(name)
 
 
+def _numbers(value):
+    """Every number of a program's JSON form, in order."""
+    if isinstance(value, dict):
+        return [n for k in sorted(value) for n in _numbers(value[k])]
+    if isinstance(value, list):
+        return [n for v in value for n in _numbers(v)]
+    return [float(value)] if isinstance(value, (int, float)) and not isinstance(value, bool) else []
+
+
 def _valid_round_trip(prog):
     program.validate(prog)
     assert program.from_dict(program.to_dict(prog)) == prog
@@ -83,9 +92,7 @@ def test_legs_lifted_off_the_floor_stand_on_it_again_and_stay_mirrored(category,
     for i in legs:
         assert _z_range(repaired.parts[i])[0] == pytest.approx(0.0, abs=1e-6)
     # the legs kept their tops in what they carry, so they were moved back down: the drawn program again
-    for got, want in zip(repaired.parts, prog.parts):
-        assert got.label == want.label and got.instance == want.instance
-        assert np.allclose(contacts._numbers(got), contacts._numbers(want), atol=1e-6)
+    assert np.allclose(_numbers(program.to_dict(repaired)), _numbers(program.to_dict(prog)), atol=1e-6)
     assert _linked_cells(repaired) == _linked_cells(prog)
     assert [c["rule"] for c in report["changes"]] == ["floor"]
     _valid_round_trip(repaired)

@@ -131,13 +131,14 @@ def test_convert_writes_a_report_skips_finished_images_and_fails_on_any_error(tm
 
 
 def test_model_folders_given_to_serve_reach_both_stages(tmp_path):
-    from img2cad.server import pipeline, protocol
+    from img2cad import pipeline as core
+    from img2cad.server import pipeline
 
     models = pipeline.Models(pipeline.predictor_loader(str(tmp_path / "s1.safetensors")),
                              pipeline.assembler_loader(str(tmp_path / "s2")))
     for load, name in ((models.predictor, "s1.safetensors"), (lambda: models.assembler("chair"), "s2")):
-        with pytest.raises(protocol.RpcError) as e:
+        with pytest.raises(core.ModelUnavailable) as e:
             load()
-        assert e.value.code == protocol.BAD_INPUT and str(tmp_path / name) in e.value.message
+        assert str(tmp_path / name) in str(e.value)  # the server answers it as a bad-input error
     described = models.describe()
     assert "s1.safetensors" in described["structure"]["error"] and "s2" in described["assembler:chair"]["error"]

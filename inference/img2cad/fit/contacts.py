@@ -587,7 +587,7 @@ class _Contacts:
     ignore cuts, so two touching parts of which one has cuts (a handle in a drawer's recess) are
     checked on the real solids."""
 
-    def __init__(self, parts, prisms):
+    def __init__(self, parts, prisms, fused):
         self.owner = np.array([i for i, ps in enumerate(prisms) for p in ps for _ in p.slices])
         self.solids = [s for ps in prisms for p in ps for s in p.slices]
         self.row = {id(s): n for n, s in enumerate(self.solids)}
@@ -604,7 +604,7 @@ class _Contacts:
                                        self.owner[None, :].repeat(len(self.owner), 0)), gaps)
         cut = [any(e.operation == "cut" for e in p.extrusions) for p in parts]
         for i, k in zip(*np.nonzero(np.triu(self.part_gaps <= TOUCH, 1))):
-            if (cut[i] or cut[k]) and not _fused(parts[i], parts[k]):
+            if (cut[i] or cut[k]) and not fused(parts[i], parts[k]):
                 self.part_gaps[i, k] = self.part_gaps[k, i] = 2 * TOUCH  # apart, a little
                 for rows, columns in ((i, k), (k, i)):
                     block = np.ix_(self.owner == rows, self.owner == columns)
@@ -621,7 +621,7 @@ class _Scene:
         self.prisms = [_prisms(p) for p in self.parts]
         self.links = _Links(prog)
         self.changes, self.skipped = [], []
-        self._cache, self._exact = None, {}
+        self._cache, self._exact, self._fusions = None, {}, {}
         corners = np.vstack([p.points for ps in self.prisms for p in ps])
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         self.size = float(max(hi - lo))
@@ -639,8 +639,14 @@ class _Scene:
     def _contacts(self):
         """The contacts of every slice, kept until a change (see `_Contacts`)."""
         if self._cache is None:
-            self._cache = _Contacts(self.parts, self.prisms)
+            self._cache = _Contacts(self.parts, self.prisms, self.fused)
         return self._cache
+
+    def fused(self, a, b):
+        """_fused(a, b), kept for the whole repair: parts are values, and every step rebuilds the contacts."""
+        if (a, b) not in self._fusions:
+            self._fusions[a, b] = _fused(a, b)
+        return self._fusions[a, b]
 
     def gap(self, i, k):
         """The exact gap between parts i and k (their nearest slices), kept until a change."""
@@ -806,7 +812,7 @@ class _Scene:
             change = make(amount + extra)
             if change is None:
                 return None
-            if _fused(change[i], self.parts[k]):
+            if self.fused(change[i], self.parts[k]):
                 return amount + extra, change
         return None
 

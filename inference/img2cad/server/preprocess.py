@@ -46,7 +46,8 @@ def object_mask(rgb):
     scale = WORK_SIDE / max(height, width)
     small = cv2.resize(rgb, (max(8, round(width * scale)), max(8, round(height * scale))), interpolation=cv2.INTER_AREA)
     head = mask_head()
-    seeds = _seeds(small) if head is None else _head_seeds(head.predict(small))
+    probability = None if head is None else head.predict(small)
+    seeds = _head_seeds(probability) if probability is not None and _head_is_sure(probability) else _seeds(small)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's per-thread generator: the same photo, the same mask
     try:
@@ -61,6 +62,9 @@ def object_mask(rgb):
 
 # ---- the learned mask head (img2cad.features.mask_head); GrabCut from the border without it ----
 HEAD_SURE, HEAD_LIKELY, HEAD_UNLIKELY = 0.9, 0.5, 0.1  # object probabilities that seed GrabCut
+# Share of pixels the head may leave between HEAD_UNLIKELY and HEAD_SURE: about 2-8 % on renders
+# and photos (its object edges), over half on a photo unlike its training data (random noise).
+HEAD_UNSURE_SHARE = 0.25
 _heads, _heads_lock = {}, threading.Lock()
 
 
@@ -78,6 +82,11 @@ def mask_head():
                 print("warning: no mask head, object masks from GrabCut alone (%s)" % e, file=sys.stderr)
                 _heads[stem] = None
         return _heads[stem]
+
+
+def _head_is_sure(probability):
+    """False on a photo the head cannot read: GrabCut from the border then does better."""
+    return ((probability > HEAD_UNLIKELY) & (probability < HEAD_SURE)).mean() < HEAD_UNSURE_SHARE
 
 
 def _head_seeds(probability):
