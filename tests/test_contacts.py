@@ -132,6 +132,21 @@ def test_mirrored_front_legs_that_both_stop_short_are_extended_alike():
     _valid_round_trip(repaired)
 
 
+def test_a_turned_leg_whose_foot_stands_beside_it_is_one_piece_again():
+    _, stool = sample.draw_program("chair", 26)  # turned legs: a thin foot, then the leg, one part
+    leg = _index(stool, "leg_0")
+    foot, upper = stool.parts[leg].extrusions
+    assert kernel.build(stool).n_solids == 1
+    apart = _with_part(stool, leg, dataclasses.replace(stool.parts[leg], extrusions=(_moved(
+        dataclasses.replace(stool.parts[leg], extrusions=(foot,)), (40.0, 0.0, 0.0)).extrusions[0], upper)))
+    assert kernel.build(apart).n_solids == 2  # the foot is a solid of its own
+    repaired, report = contacts.repair(apart)
+    assert kernel.build(repaired).n_solids == 1 and _scc(repaired) == 1
+    assert report["changes"][0]["rule"] == "part" and report["changes"][0]["parts"] == ["leg_0"]
+    assert _z_range(repaired.parts[leg])[0] == pytest.approx(0.0, abs=1e-9)
+    _valid_round_trip(repaired)
+
+
 def test_a_shelf_slid_off_one_side_reaches_it_again():
     _, stand = sample.draw_program("storagefurniture", 10)  # a nightstand with a shelf between its sides
     shelf = _index(stand, "shelf_0")

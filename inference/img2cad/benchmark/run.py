@@ -65,8 +65,8 @@ def _run_object(record, models):
             if "source" in meta.get("candidate", {}):
                 row["source"] = meta["candidate"]["source"]
             if predicted:
-                row["structure_exact"] = struct == truth
-                row["part_count"] = len(struct.parts) == len(truth.parts)
+                row["structure_exact"] = struct == truth  # no structure (nothing built) is never right
+                row["part_count"] = struct is not None and len(struct.parts) == len(truth.parts)
             if note:
                 row["note"] = note
             out["rows"].setdefault(method, {})[_view_kind(record, view)] = row

@@ -1,8 +1,10 @@
 """Contact repair: parts that furniture fixes together are made to touch, from the program's numbers.
 
 Stage 2 and the fit leave parts a little off: legs stop short of the seat or float over the
-floor, a stretcher ends before the leg, a slat hangs under its rail. `repair` closes those gaps
-with three rules, in this order:
+floor, a stretcher ends before the leg, a slat hangs under its rail, a turned leg's foot stands
+beside it. `repair` closes those gaps with these rules, in this order:
+0. whole parts: an extrusion of a part that its other extrusions do not touch (a leg's foot, a
+   caster's post) is extended to them if it is a member pointing at them, else moved onto them;
 1. floor: a ground part (leg, foot, caster, base, side panel …) whose bottom is within
    FLOOR_FACTOR x tolerance of the object's height from z = 0 gets its bottom on z = 0, unless
    a ground part under it carries it, or other ground parts of its piece stand on the floor
@@ -15,7 +17,8 @@ with three rules, in this order:
 3. one piece: while the object is several pieces (parts touch when their prisms overlap), the
    nearest two pieces within JOIN_FACTOR x that distance are joined: a member pointing at the
    other piece, or a part rising from the floor towards it, is extended; otherwise the smaller
-   piece is moved (one on the floor slides along it if that is enough).
+   piece is moved (one on the floor slides along it if that is enough). Pieces further apart
+   are a wrong prediction rather than a gap, and are left (and reported) for the fit.
 Snapped parts reach OVERLAP mm into what they touch, so the kernel fuses them.
 
 Geometry comes from the program's numbers alone, no CadQuery: each extrusion is a convex prism
@@ -72,11 +75,12 @@ def repair(prog, tolerance=TOLERANCE):
     `tolerance` is the share of the object's largest side up to which a gap counts as a contact
     to close (see the module docstring for the floor and joining limits). The program comes back
     unchanged (the same object) when nothing needed closing. The report is JSON-ready:
-    {"changes": [{"parts", "rule" (floor, carry, end, join), "action" (extend, translate), "mm",
+    {"changes": [{"parts", "rule" (part, floor, carry, end, join), "action" (extend, translate), "mm",
     "direction", "why", "extrusion"?, "linked"? (copies that followed)}], "skipped": [{..., "reason"}],
     "pieces": {"before", "after"}} (pieces as the prisms see them)."""
     scene = _Scene(prog, tolerance)
     before = scene.piece_count()
+    scene.hold_parts_together()
     scene.ground()
     scene.carry()
     scene.land_ends()
@@ -89,6 +93,12 @@ def repair(prog, tolerance=TOLERANCE):
 # ----------------------------------------------------------------------------- prisms
 
 _ANGLES = np.radians(np.arange(8) * 22.5)  # the hull's side normals (and their opposites) for many-sided profiles
+
+
+@functools.lru_cache(maxsize=4096)
+def _matrix(rotation):
+    """The sketch plane's rotation matrix (columns u, v, normal) for (yaw, pitch, roll), kept."""
+    return np.array(program.Plane(rotation=rotation).matrix, float)
 
 
 class _Prism:
@@ -205,7 +215,7 @@ def _prisms(part):
             continue
         poly, (corners, sides), pieces = _outlines(ext.profile.outer)
         lo, hi = ext.extent.span()
-        axes, origin = np.array(ext.plane.matrix, float), np.array(ext.plane.origin, float)
+        axes, origin = _matrix(ext.plane.rotation), np.array(ext.plane.origin, float)
         slices = [_Prism(j, origin, axes, _lifted(c, lo, hi), a) for c, a in pieces] if pieces else None
         z = origin[2] + poly @ axes[2, :2]
         bottom = float(z.min() + min(lo * axes[2, 2], hi * axes[2, 2]))
@@ -313,17 +323,30 @@ def _in_loop(points, poly):
     return crossing.sum(axis=1) % 2 == 1
 
 
-def _in_extrusion(ext, points):
-    """Which world points lie inside the extrusion's solid, deeper than TOUCH along its normal."""
-    local = (points - np.array(ext.plane.origin, float)) @ np.array(ext.plane.matrix, float)
+def _near_loop(points, poly, distance):
+    """Which 2-D points lie within `distance` of the polygon's edges."""
+    a, b = poly[None], np.concatenate([poly[1:], poly[:1]])[None]
+    t = np.clip(np.einsum("pek,pek->pe", points[:, None] - a, b - a) / np.maximum(((b - a) ** 2).sum(axis=2), 1e-12), 0, 1)
+    return (np.linalg.norm(points[:, None] - (a + t[..., None] * (b - a)), axis=2) <= distance).any(axis=1)
+
+
+def _in_extrusion(ext, points, margin):
+    """Which world points lie inside the extrusion's solid: deeper than `margin`, or for a negative
+    margin also on its surface or that close outside it (touching faces fuse too)."""
+    local = (points - np.array(ext.plane.origin, float)) @ _matrix(ext.plane.rotation)
     lo, hi = ext.extent.span()
     outer = _outlines(ext.profile.outer)[0]
-    near = ((local[:, 2] > lo + TOUCH) & (local[:, 2] < hi - TOUCH)
-            & np.all((local[:, :2] >= outer.min(axis=0)) & (local[:, :2] <= outer.max(axis=0)), axis=1))
+    near = ((local[:, 2] > lo + margin) & (local[:, 2] < hi - margin)
+            & np.all((local[:, :2] >= outer.min(axis=0) - TOUCH) & (local[:, :2] <= outer.max(axis=0) + TOUCH), axis=1))
     rows = np.nonzero(near)[0]
-    inside = _in_loop(local[rows, :2], outer)
+    uv = local[rows, :2]
+    inside = _in_loop(uv, outer)
+    if margin < 0:
+        inside[~inside] = _near_loop(uv[~inside], outer, -margin)
     for hole in ext.profile.holes:
-        inside &= ~_in_loop(local[rows, :2], np.array(hole.polygon(), float))
+        poly = np.array(hole.polygon(), float)
+        in_hole = _in_loop(uv, poly)
+        inside &= ~(in_hole & ~_near_loop(uv, poly, -margin)) if margin < 0 else ~in_hole
     out = np.zeros(len(points), bool)
     out[rows[inside]] = True
     return out
@@ -337,13 +360,15 @@ def _surface_points(part, spacing, lo, hi):
     for e in part.extrusions:
         if e.operation == "cut":
             continue
-        axes, origin = np.array(e.plane.matrix, float), np.array(e.plane.origin, float)
+        axes, origin = _matrix(e.plane.rotation), np.array(e.plane.origin, float)
         near = (box - origin) @ axes  # the box in the sketch frame
         near_lo, near_hi = near.min(axis=0) - spacing, near.max(axis=0) + spacing
         poly = _outlines(e.profile.outer)[0]
-        following = np.concatenate([poly[1:], poly[:1]])
-        steps = np.ceil(np.hypot(*(following - poly).T) / spacing).astype(int)
-        ring = np.vstack([a + (b - a) * (np.arange(n) / n)[:, None] for a, b, n in zip(poly, following, steps)])
+        edges = np.concatenate([poly[1:], poly[:1]]) - poly
+        steps = np.ceil(np.hypot(*edges.T) / spacing).astype(int)
+        edge = np.repeat(np.arange(len(poly)), steps)
+        t = (np.arange(steps.sum()) - np.repeat(np.cumsum(steps) - steps, steps)) / steps[edge]
+        ring = poly[edge] + edges[edge] * t[:, None]
         ring = ring[np.all((ring >= near_lo[:2]) & (ring <= near_hi[:2]), axis=1)]
         bottom, top = e.extent.span()
         heights = np.linspace(bottom, top, int(np.ceil((top - bottom) / spacing)) + 1)
@@ -353,26 +378,80 @@ def _surface_points(part, spacing, lo, hi):
     points = np.vstack(out)
     for e in part.extrusions:
         if e.operation == "cut":
-            points = points[~_in_extrusion(e, points)]
+            points = points[~_in_extrusion(e, points, TOUCH)]
     return points
 
 
 def _in_part(part, points):
+    """Which world points lie in the part's solid or touch it (cuts taken off in order)."""
     inside = np.zeros(len(points), bool)
     for e in part.extrusions:
-        inside = inside & ~_in_extrusion(e, points) if e.operation == "cut" else inside | _in_extrusion(e, points)
+        if e.operation == "cut":
+            inside &= ~_in_extrusion(e, points, TOUCH)
+        else:
+            inside |= _in_extrusion(e, points, -TOUCH)
     return inside
 
 
+def _extent_box(part):
+    """(world lo, world hi, thinnest half side) of the part's solid extrusions."""
+    corners, thinnest = [], np.inf
+    for e in part.extrusions:
+        if e.operation != "cut":
+            poly = _outlines(e.profile.outer)[0]
+            lo, hi = e.extent.span()
+            (u0, v0), (u1, v1) = poly.min(axis=0), poly.max(axis=0)
+            box = np.array([(u, v, w) for u in (u0, u1) for v in (v0, v1) for w in (lo, hi)])
+            corners.append(np.array(e.plane.origin, float) + box @ _matrix(e.plane.rotation).T)
+            thinnest = min(thinnest, (u1 - u0) / 2, (v1 - v0) / 2, (hi - lo) / 2)
+    corners = np.vstack(corners)
+    return corners.min(axis=0), corners.max(axis=0), thinnest
+
+
 def _fused(a, b):
-    """True when parts a and b really overlap (profiles, holes and cuts as they are), so the kernel
-    fuses them: a point of one, sampled at half the thinnest side of either, lies inside the other."""
-    prisms = _prisms(a) + _prisms(b)
-    spacing = max(0.5, min(float(p.half.min()) for p in prisms))
-    boxes = [np.vstack([p.points for p in _prisms(part)]) for part in (a, b)]
-    (lo_a, hi_a), (lo_b, hi_b) = ((q.min(axis=0) - spacing, q.max(axis=0) + spacing) for q in boxes)
-    return bool(_in_part(b, _surface_points(a, spacing, lo_b, hi_b)).any()
-                or _in_part(a, _surface_points(b, spacing, lo_a, hi_a)).any())
+    """True when parts a and b really overlap or touch (profiles, holes and cuts as they are), so the
+    kernel fuses them: a point of one, sampled at half the thinnest side of either, lies in the other."""
+    (lo_a, hi_a, thin_a), (lo_b, hi_b, thin_b) = _extent_box(a), _extent_box(b)
+    spacing = max(0.5, min(thin_a, thin_b))
+    return bool(_in_part(b, _surface_points(a, spacing, lo_b - spacing, hi_b + spacing)).any()
+                or _in_part(a, _surface_points(b, spacing, lo_a - spacing, hi_a + spacing)).any())
+
+
+def _closing_shift(x, y, keep=np.ones(3)):
+    """The move of prism x (its components along `keep` only) that makes it reach OVERLAP into prism
+    y: along the separating axis, again while another axis still separates them."""
+    steps = []
+    for _ in range(4):
+        gap, direction = _gaps(x.shifted(sum(steps, np.zeros(3))), [y])
+        step = direction[0] * keep
+        if gap[0] <= -OVERLAP / 2.0 or np.linalg.norm(step) < 0.1:
+            break
+        steps.append((gap[0] + OVERLAP) * step / float(step @ step))
+    shift = sum(steps, np.zeros(3))
+    if steps and np.linalg.norm(shift) > 2 * np.linalg.norm(steps[0]):
+        return steps[0]  # the separating axis kept changing: a long detour is no repair
+    return shift
+
+
+def _alone(part, j):
+    """Extrusion j of the part as a part of its own."""
+    return program.Part(part.label, part.instance, (part.extrusions[j],))
+
+
+def _groups(part, fused):
+    """The part's solid extrusions in groups that really overlap (`fused` tells for two parts): a sound
+    part is one group, a turned leg whose foot stage 2 put beside it is two."""
+    prisms = _prisms(part)
+    group = {p.extrusion: {p.extrusion} for p in prisms}
+    for a, pa in enumerate(prisms):
+        for pb in prisms[a + 1:]:
+            ga, gb = group[pa.extrusion], group[pb.extrusion]
+            if ga is not gb and min(float(np.min(_gaps(x, pb.slices)[0])) for x in pa.slices) <= TOUCH \
+                    and fused(_alone(part, pa.extrusion), _alone(part, pb.extrusion)):
+                ga |= gb
+                for j in gb:
+                    group[j] = ga
+    return list({id(g): sorted(g) for g in group.values()}.values())
 
 
 # ----------------------------------------------------------------------------- edits of a part
@@ -441,7 +520,7 @@ def _extended(part, j, axis, side, amount):
     its sketch `axis` (2: the extent; 0, 1: the profile's far half moves), or None if it cannot be."""
     e = part.extrusions[j]
     if axis == 2:
-        n = np.array(e.plane.normal, float)
+        n = _matrix(e.plane.rotation)[:, 2]
         origin, (d1, d2) = np.array(e.plane.origin, float), (e.extent.distance, e.extent.distance2)
         if e.extent.type == "symmetric":
             d1, origin = d1 + amount / 2.0, origin + side * amount / 2.0 * n
@@ -584,8 +663,8 @@ class _Links:
 class _Contacts:
     """Every slice of every part (`owner`: its part, `row`: id -> index), their stack, and their gaps:
     exact where the slices' world boxes touch, elsewhere those boxes' gap (a lower bound). Prisms
-    ignore cuts, so two touching parts of which one has cuts (a handle in a drawer's recess) are
-    checked on the real solids."""
+    ignore cuts and holes, so two touching parts of which one has them (a handle in a drawer's
+    recess, a leg in a foot ring's hole) are checked on the real solids."""
 
     def __init__(self, parts, prisms, fused):
         self.owner = np.array([i for i, ps in enumerate(prisms) for p in ps for _ in p.slices])
@@ -602,9 +681,9 @@ class _Contacts:
         self.part_gaps = np.full((n, n), np.inf)
         np.minimum.at(self.part_gaps, (self.owner[:, None].repeat(len(self.owner), 1),
                                        self.owner[None, :].repeat(len(self.owner), 0)), gaps)
-        cut = [any(e.operation == "cut" for e in p.extrusions) for p in parts]
+        hollow = [any(e.operation == "cut" or e.profile.holes for e in p.extrusions) for p in parts]
         for i, k in zip(*np.nonzero(np.triu(self.part_gaps <= TOUCH, 1))):
-            if (cut[i] or cut[k]) and not fused(parts[i], parts[k]):
+            if (hollow[i] or hollow[k]) and not fused(parts[i], parts[k]):
                 self.part_gaps[i, k] = self.part_gaps[k, i] = 2 * TOUCH  # apart, a little
                 for rows, columns in ((i, k), (k, i)):
                     block = np.ix_(self.owner == rows, self.owner == columns)
@@ -757,7 +836,8 @@ class _Scene:
             self.parts[k], self.prisms[k] = p, _prisms(p)
         self._cache, self._exact = None, {}
         after = self.piece_count()
-        lost = keep_contacts and any(np.any(touched[k] & (self.part_gaps()[k] > TOUCH)) for k in parts)
+        lost = keep_contacts and any(self.fused(saved[k][0], self.parts[j]) and not self.fused(self.parts[k], self.parts[j])
+                                     for k in parts for j in np.nonzero(touched[k])[0] if j not in parts)
         if after > before or (must_join and after == before) or lost:
             for k, (p, b) in saved.items():
                 self.parts[k], self.prisms[k] = p, b
@@ -815,6 +895,63 @@ class _Scene:
             if self.fused(change[i], self.parts[k]):
                 return amount + extra, change
         return None
+
+    # -- rule 0: whole parts
+
+    def hold_parts_together(self):
+        for i in range(len(self.parts)):
+            for _ in range(len(self.parts[i].extrusions)):  # one detached group a pass
+                groups = _groups(self.parts[i], self.fused)
+                if len(groups) < 2 or not self._rejoin(i, groups):
+                    break
+
+    def _rejoin(self, i, groups):
+        """Join the group of part i's extrusions nearest to its largest group to it."""
+        part, by_extrusion = self.parts[i], {p.extrusion: p for p in self.prisms[i]}
+
+        def volume(group):
+            return sum(np.prod(2 * by_extrusion[j].half) for j in group)
+
+        main = max(groups, key=volume)
+        targets = [y for m in main for y in by_extrusion[m].slices]
+        nearest = []  # (gap, slice of a detached extrusion, nearest slice of the main group, direction)
+        for j in (j for group in groups if group is not main for j in group):
+            for x in by_extrusion[j].slices:
+                gaps, directions = _gaps(x, targets)
+                n = int(np.argmin(gaps))
+                nearest.append((float(gaps[n]), x, targets[n], directions[n]))
+        gap, x, y, direction = min(nearest, key=lambda t: t[0])
+        group = next(g for g in groups if x.extrusion in g)
+        why = "extrusion %d of %s stood %.1f mm off its extrusion %d" % (x.extrusion, part.name, gap, y.extrusion)
+
+        def joined(change):
+            return len(_groups(change[i], self.fused)) < len(groups)
+
+        whole = by_extrusion[x.extrusion]
+        axis = int(np.argmax(whole.half))
+        along = float(whole.axes[:, axis] @ direction)
+        if whole.half[axis] >= MEMBER_RATIO * np.sort(whole.half)[1] and abs(along) >= ALIGNED:
+            side = 1 if along > 0 else -1
+            found = _reach(whole, axis, side, by_extrusion[y.extrusion].slices, self.join_limit / abs(along))
+            for extra in (0.0, 1.0, 2.0, 4.0, 8.0):
+                change = found and self.extension(i, whole, axis, side, found[0] + OVERLAP + extra)
+                if change and joined(change):
+                    return self.apply(change, {"rule": "part", "action": "extend", "extrusion": x.extrusion,
+                                               "mm": _mm(found[0] + OVERLAP + extra),
+                                               "direction": _unit(side * whole.axes[:, axis]), "why": why})
+        shift = _closing_shift(x, y, np.ones(3))
+        length = float(np.linalg.norm(shift))
+        for extra in (0.0, 1.0, 2.0, 4.0, 8.0):
+            amount = shift * (1.0 + extra / max(length, 1e-9))
+            moved = tuple(_translated(_alone(part, j), amount).extrusions[0] if j in group else e
+                          for j, e in enumerate(part.extrusions))
+            change = {i: program.Part(part.label, part.instance, moved)}
+            if length > 0.0 and joined(change):
+                return self.apply(change, {"rule": "part", "action": "translate", "extrusion": x.extrusion,
+                                           "mm": _mm(length + extra), "direction": _unit(shift), "why": why})
+        self.skipped.append({"parts": [part.name], "rule": "part", "why": why,
+                             "reason": "no extension or move of that extrusion joined it"})
+        return False
 
     # -- rule 1: the floor
 
@@ -996,8 +1133,9 @@ class _Scene:
         it first."""
         group = [int(p) for p in np.nonzero(pieces == pieces[i])[0]]
         slides = [np.array([1.0, 1.0, 0.0])] if any(self.on_floor(p) for p in group) else []
+        x, y = min(((x, y) for x in self.solids(i) for y in self.solids(k)), key=lambda p: _gaps(p[0], [p[1]])[0][0])
         for keep in slides + [np.ones(3)]:
-            shift = np.round(self.rigid_shift(group, self._shift(i, k, keep)), 6)
+            shift = np.round(self.rigid_shift(group, _closing_shift(x, y, keep)), 6)
             length = float(np.linalg.norm(shift))
             if length == 0.0:
                 continue
@@ -1008,19 +1146,6 @@ class _Scene:
                                                "direction": _unit(unit), "why": why}, must_join=True, attempt=True):
                 return True
         return False
-
-    def _shift(self, i, k, keep):
-        """The move of part i (its components along `keep` only) that makes it reach OVERLAP into part k:
-        along the separating axis, again while another axis still separates them."""
-        x, y = min(((x, y) for x in self.solids(i) for y in self.solids(k)), key=lambda p: _gaps(p[0], [p[1]])[0][0])
-        shift = np.zeros(3)
-        for _ in range(4):
-            gap, direction = _gaps(x.shifted(shift), [y])
-            step = direction[0] * keep
-            if gap[0] <= -OVERLAP / 2.0 or np.linalg.norm(step) < 0.1:
-                break
-            shift = shift + (gap[0] + OVERLAP) * step / float(step @ step)
-        return shift
 
 
 def _mm(value):
