@@ -23,6 +23,7 @@ import numpy as np
 
 from freecad_img2cad import program
 
+from ..server import camera as photo_camera
 from . import contacts, moves, raster, viewpoint
 
 SIDE = 128  # px: the mask and the silhouettes are compared at this size
@@ -77,7 +78,7 @@ class Problem:
         self.sigmas = self.moves.sigmas()
         self.vertex_part = np.zeros(len(self.scene.vertices), np.int64)
         self.vertex_part[self.scene.triangles.ravel()] = np.repeat(self.scene.part_of_triangle, 3)
-        self.centre, self.radius = viewpoint.sphere(self.scene.vertices)
+        self.centre, self.radius = photo_camera.sphere(self.scene.vertices)
         self.evaluations = 0
 
     def posed(self, x):
@@ -187,7 +188,7 @@ def fit(prog, mask, mode="fast", view=None, check=None, seed=0):
     start the camera search from (another candidate's) instead of the whole grid."""
     started = time.monotonic()
     problem = Problem(prog, mask, check)
-    starts = None if view is None else [np.asarray(view, float), viewpoint.clipped(np.asarray(view) + (180, 0, 0, 0, 0, 0))]
+    starts = viewpoint.around(view)
     view, start_iou = problem.camera_search(starts)
     unmoved = problem.result(view, np.zeros(problem.moves.dims), start_iou, started)
     if mode not in BUDGETS:
@@ -201,6 +202,6 @@ def screen(prog, mask, view=None, check=None):
     """(IoU, viewpoint) of the candidate as it is, under its best camera: the cheap first pass
     that decides which candidates are worth a full fit."""
     problem = Problem(prog, mask, check)
-    starts = None if view is None else [np.asarray(view, float), viewpoint.clipped(np.asarray(view) + (180, 0, 0, 0, 0, 0))]
+    starts = viewpoint.around(view)
     view, value = problem.camera_search(starts)
     return value, view

@@ -20,10 +20,6 @@ LIMITS = np.array(((-1e9, 1e9), (-5.0, 60.0), (20.0, 60.0), (-0.4, 0.4), (-0.3, 
 FOV_START = 40.0
 
 
-def sphere(vertices):
-    return photo_camera.sphere(vertices)
-
-
 def look(centre, radius, params, side):
     """The camera_dict of the first three parameters (no 2-D fit yet)."""
     azimuth, elevation, fov = params[:3]
@@ -55,6 +51,15 @@ def clipped(params):
 
 def start(azimuth, elevation):
     return np.array((azimuth, elevation, FOV_START, 0.0, 0.0, 0.0))
+
+
+def around(view):
+    """Starts near another candidate's viewpoint: it and its mirror image (the same silhouette
+    of a symmetric object); None (the whole grid) without one."""
+    if view is None:
+        return None
+    view = np.asarray(view, float)
+    return [view, clipped(view + (180.0, 0.0, 0.0, 0.0, 0.0, 0.0))]
 
 
 def grid():
