@@ -42,6 +42,7 @@ def command_line(args):
 
 
 def main(args):
+    from .. import distributed
     from ..data import dataset
     from . import predictor, train
 
@@ -57,14 +58,19 @@ def main(args):
         return 2
     if not clitools.make_output_dir(args.out):
         return 1
-    try:
-        train.train(args.data, args.out, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
-                    resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
-                    threads=args.threads, model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn},
-                    command=command_line(args), init=args.init, precision=args.precision)
-    except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
-        print("error: %s" % e, file=sys.stderr)
-        return 1
+    with distributed.init(cuda=False) as context:
+        if args.batch < context.world:
+            print("error: --batch (%d) must be at least the number of processes (%d)" % (args.batch, context.world),
+                  file=sys.stderr)
+            return 2
+        try:
+            train.train(args.data, args.out, context, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
+                        resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
+                        threads=args.threads, command=command_line(args), init=args.init, precision=args.precision,
+                        model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn})
+        except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
+            print("error: %s" % e, file=sys.stderr)
+            return 1
     return 0
 
 

@@ -11,6 +11,9 @@ of the val split; the weights with the lowest val token loss are kept as
 `structure-builtin.safetensors` in the output folder (the exact-match rate is logged and
 recorded, but at the low rates a small model reaches it is too noisy to select on), and
 `checkpoint.pt` holds everything `--resume` needs to continue the same run.
+Under torchrun (img2cad.distributed) every rank draws the same global batch of `batch` examples
+and the same augmentation, and trains on its share; rank 0 validates and writes the files.
+Training runs on CPU, so its processes use gloo even on a GPU box.
 """
 
 import math
@@ -189,14 +192,15 @@ def val_subset(val, count, seed):
                     [val.views[i] for i in chosen], [val.records[i] for i in chosen])
 
 
-def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=64, eval_every=500,
+def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=64, eval_every=500,
           category="all", threads=1, model_options=None, command=None, log=None, init=None, precision="auto"):
-    """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record."""
+    """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record
+    (rank 0's: the other ranks do not validate). `context`: the process group (distributed.init)."""
     import torch
 
     from .model import ModelConfig, StructureModel, parameter_count, to_tensor
 
-    log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+    log = context.main_only(log or (lambda line: print(line, file=sys.stderr, flush=True)))
     torch.set_num_threads(threads)
     os.makedirs(out, exist_ok=True)
     vocab, limits = tokens.Vocabulary(), tokens.Limits()
@@ -231,9 +235,14 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
     elif init:
         started_from = initial_weights(model, init, log)
         log("init: weights of %s (config %s)" % (init, started_from["config_hash"]))
+    context.seed_own_stream(seed, step)
+    net = context.wrap(model)
+    if context.world > 1:
+        log(context.describe())
     log("model: %d parameters, image %d px" % (parameter_count(model), size))
     config = predictor.model_config(cfg, vocab, limits)
-    history.append({"from_step": step, "command": command, "data": [_data_settings(r) for r in roots]})
+    history.append({"from_step": step, "command": command, "data": [_data_settings(r) for r in roots],
+                    "world_size": context.world})
     if init and step == 0:
         history[-1]["init"] = started_from
     config["training"] = {"history": history, "seed": seed, "steps": steps, "batch": batch, "lr": lr,
@@ -247,11 +256,11 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
             order, cursor = rng.permutation(len(train_set.ids)), 0
         idx = order[cursor:cursor + batch]
         cursor += batch
-        x = augment(to_tensor(train_set.images[idx]), generator)
+        x = context.share(augment(to_tensor(train_set.images[idx]), generator))
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(step, steps, lr)
         with _autocast(precision):
-            loss = loss_of(model, x, [train_set.ids[i] for i in idx], pad)
+            loss = loss_of(net, x, [train_set.ids[i] for i in context.share(idx)], pad)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -260,18 +269,22 @@ def train(data, out, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=6
         step += 1
         if step % 50 == 0 or step == steps:
             rate = len(running) / (time.monotonic() - tick)
+            mean_loss = context.all_reduce_mean(np.mean(running))  # every rank: a collective
             log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  ETA %d min"
-                % (step, steps, np.mean(running), learning_rate(step, steps, lr), rate, (steps - step) / rate / 60))
+                % (step, steps, mean_loss, learning_rate(step, steps, lr), rate, (steps - step) / rate / 60))
             tick, running = time.monotonic(), []
         if step % eval_every == 0 or step == steps:
-            exact, vloss = validate(model, vocab, limits, val, precision=precision)
-            better = vloss < record["val_loss"]
-            log("val at step %d: exact %.3f  loss %.4f%s" % (step, exact, vloss, "  (best so far)" if better else ""))
-            if better:
-                record = {"step": step, "val_exact": exact, "val_loss": vloss}
-                config["training"]["selected"] = record
-                predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
-            _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history)
+            if context.is_main:
+                exact, vloss = validate(model, vocab, limits, val, precision=precision)
+                better = vloss < record["val_loss"]
+                log("val at step %d: exact %.3f  loss %.4f%s"
+                    % (step, exact, vloss, "  (best so far)" if better else ""))
+                if better:
+                    record = {"step": step, "val_exact": exact, "val_loss": vloss}
+                    config["training"]["selected"] = record
+                    predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
+                _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history)
+            context.barrier()
             tick = time.monotonic()
     log("best: step %d, val exact %.3f, val loss %.4f -> %s" % (record["step"], record["val_exact"], record["val_loss"],
                                                               os.path.join(out, WEIGHTS)))

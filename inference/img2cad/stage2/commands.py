@@ -14,6 +14,7 @@ def _error(message):
 
 
 def train_main(args):
+    from .. import distributed
     from ..data.dataset import DatasetError
     from . import train
 
@@ -28,11 +29,13 @@ def train_main(args):
         output=args.output, init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
         image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
         command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
-    try:
-        best = train.train(cfg)
-    except (DatasetError, ValueError, OSError) as e:
-        return _error(str(e))
-    print("%s: best val loss %.4f" % (os.path.join(args.out, train.BEST_STEM), best))
+    with distributed.init() as context:
+        try:
+            best = train.train(cfg, context)
+        except (DatasetError, ValueError, OSError) as e:
+            return _error(str(e))
+    if context.is_main:
+        print("%s: best val loss %.4f" % (os.path.join(args.out, train.BEST_STEM), best))
     return 0
 
 

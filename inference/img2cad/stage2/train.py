@@ -5,8 +5,9 @@ of val batches (fixed noise and times, so it is comparable across evaluations) d
 whether the weights become the new best (`<out>/assembler.{safetensors,json}`).
 The learning rate warms up, then follows a cosine to a tenth of --lr at --steps.
 `<out>/last.pt` holds everything needed to resume (model, optimiser, step, random states).
-A GPU is used when present; under torchrun (WORLD_SIZE > 1) the model is wrapped in
-DistributedDataParallel, each rank draws its own batches and rank 0 writes the files.
+A GPU is used when present. Under torchrun (img2cad.distributed) every rank draws the same global
+batch of --batch examples and trains on its share, the logged train loss is the mean over the
+ranks, and rank 0 alone validates and writes the files.
 """
 
 import json
@@ -21,6 +22,7 @@ import torch
 
 from freecad_img2cad import files, program
 
+from .. import distributed
 from . import OUTPUTS, encoding, examples, flow, weights
 from .model import ModelConfig, TrAssembler, minilm_table
 
@@ -59,19 +61,6 @@ class TrainConfig:
     command: str = ""
 
 
-def _distributed():
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world > 1 and not torch.distributed.is_initialized():
-        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-    rank = torch.distributed.get_rank() if world > 1 else 0
-    if torch.cuda.is_available():
-        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
-        torch.cuda.set_device(device)
-    else:
-        device = torch.device("cpu")
-    return world, rank, device
-
-
 def data_seed(root):
     path = os.path.join(root, "dataset.json")
     try:
@@ -81,17 +70,20 @@ def data_seed(root):
         return None
 
 
-def train(cfg, log=print):
-    """Run (or resume) training; returns the best val loss. Raises ValueError on bad input."""
+def train(cfg, context, log=print):
+    """Run (or resume) training; returns the best val loss (rank 0's: the others do not validate).
+    `context`: the process group (distributed.init). Raises ValueError on bad input."""
     examples.check_category(cfg.category)
     if cfg.steps < 1 or cfg.batch < 1 or cfg.val_every < 1 or not cfg.lr > 0:
         raise ValueError("--steps, --batch and --val-every must be positive and --lr above 0")
     if cfg.row_depth < 1 or cfg.global_depth < 1:
         raise ValueError("--row-depth and --global-depth must be at least 1")
-    world, rank, device = _distributed()
+    if cfg.batch < context.world:
+        raise ValueError("--batch (%d) must be at least the number of processes (%d)" % (cfg.batch, context.world))
+    device, log = context.device, context.main_only(log)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed + rank)
+    torch.manual_seed(cfg.seed)
     model_cfg = ModelConfig(cfg.category, cfg.variant, row_depth=cfg.row_depth, global_depth=cfg.global_depth,
                             part_code_in_rows=cfg.part_code_in_rows,
                             image_encoder=cfg.image_encoder, image_folder=cfg.image_folder,
@@ -110,7 +102,8 @@ def train(cfg, log=print):
     model = model.to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
-    rng = np.random.default_rng([cfg.seed, rank])
+    # one stream on every rank, so they draw the same global batch ([seed, 0]: what one process always drew)
+    rng = np.random.default_rng([cfg.seed, 0])
     step, best, history = 0, float("inf"), []
     last_path = os.path.join(cfg.out, LAST)
     if cfg.resume and os.path.exists(last_path):
@@ -124,22 +117,23 @@ def train(cfg, log=print):
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         log("resumed at step %d (best val %.4f)" % (step, best))
-    net = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(  # the regression head leaves log_std unused
-            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+    context.seed_own_stream(cfg.seed, step)
+    net = context.wrap(model, find_unused_parameters=True)  # the regression head leaves log_std unused
+    if context.world > 1:
+        log(context.describe())
     autocast = cfg.precision == "bf16" or (cfg.precision == "auto" and device.type == "cuda")
     val_batches = [examples.batch_of(val_set[k::VAL_BATCHES], standardiser).to(device)
                    for k in range(min(VAL_BATCHES, len(val_set)))]
     extra = {"training": {"command": cfg.command, "data": os.path.abspath(cfg.data), "data_seed": data_seed(cfg.data),
                           "train_samples": len(train_set), "val_samples": len(val_set), "steps": cfg.steps,
                           "batch": cfg.batch, "lr": cfg.lr, "schedule": "warmup-cosine", "x0_weight": cfg.x0_weight,
-                          "init": started_from, "seed": cfg.seed, "world_size": world}}
+                          "init": started_from, "seed": cfg.seed, "world_size": context.world}}
     started, first = time.time(), step
     model.train()
     while step < cfg.steps:
         pick = rng.choice(len(train_set), size=min(cfg.batch, len(train_set)), replace=False)
-        batch = examples.batch_of([train_set[i] for i in pick], standardiser)
+        batch = examples.batch_of([train_set[i] for i in context.share(pick)], standardiser)
+        # one random transform per batch, whatever its size: the ranks' rng stay in step
         batch = batch._replace(images=examples.augment(batch.images, rng)).to(device)
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
             value = flow.loss(_Wrapped(net, model), batch, flow.SHIFT, x0_weight=cfg.x0_weight)
@@ -147,20 +141,20 @@ def train(cfg, log=print):
         value.backward()
         for group in opt.param_groups:
             group["lr"] = learning_rate(cfg, step)
-        loss_value = value.item()
+        loss_value = context.all_reduce_mean(value.item())
         torch.nn.utils.clip_grad_norm_(params, cfg.clip)
         opt.step()
         step += 1
-        if rank == 0:
+        if context.is_main:
             _progress(step, cfg.steps, loss_value, time.time() - started, step - first)
         if step % cfg.val_every == 0 or step == cfg.steps:
-            val = validation_loss(model, val_batches, cfg.x0_weight)
-            model.train()
-            improved = val < best
-            best = min(best, val)
-            history.append({"step": step, "train_loss": round(loss_value, 5), "val_loss": round(val, 5),
-                            "seconds": round(time.time() - started, 1)})
-            if rank == 0:
+            if context.is_main:
+                val = validation_loss(model, val_batches, cfg.x0_weight)
+                model.train()
+                improved = val < best
+                best = min(best, val)
+                history.append({"step": step, "train_loss": round(loss_value, 5), "val_loss": round(val, 5),
+                                "seconds": round(time.time() - started, 1)})
                 extra["training"].update(best_step=step if improved else extra["training"].get("best_step"),
                                          best_val_loss=round(best, 5),
                                          seconds=round(time.time() - started, 1))
@@ -170,6 +164,7 @@ def train(cfg, log=print):
                 _append_log(cfg.out, history[-1])
                 sys.stderr.write("\n")
                 log("step %d: train %.4f val %.4f%s" % (step, loss_value, val, " (best)" if improved else ""))
+            context.barrier()
     return best
 
 
