@@ -101,11 +101,28 @@ def parser():
     gen.add_argument("--seed", type=int, default=0)
     gen.add_argument("--workers", type=int, default=1)
     gen.add_argument("--views", type=int, default=2, help="renders per object: the frontal view plus N-1 arbitrary views")
+    gen.add_argument("--cluttered", type=int, default=0, metavar="K",
+                     help="the last K views get a photo-like busy background (a room or clutter); the others any "
+                          "background, a busy one half of the time (default: 0)")
     gen.add_argument("--size", type=int, default=512, help="render size in pixels")
+    gen.add_argument("--mix", choices=("default", "home"), default="default",
+                     help="style weights: default (what every seed made so far was drawn with) or home (weighted "
+                          "towards what homes and offices have most)")
+    gen.add_argument("--styles", choices=("all", "training"), default="all",
+                     help="training: never a held-out style (data.dataset.HELDOUT_STYLES), for training data")
+    gen.add_argument("--shard", default=None, metavar="I/N",
+                     help="make only the samples with index %% N == I-1 (1 <= I <= N): the N shards together make "
+                          "the dataset of one run without --shard; they may share one --out and run at once")
+    gen.add_argument("--ray", default=None, metavar="ADDRESS",
+                     help="run the samples as tasks on the Ray cluster at ADDRESS (what `ray start --head` prints) "
+                          "instead of --workers local processes")
     feat = gsub.add_parser("features", help="cache the frozen image encoder's features beside every view of a "
                                             "dataset (resumable; recomputed when the encoder's weights change)")
     feat.add_argument("--data", required=True, metavar="DIR", help="a folder made by `img2cad data generate`")
     feat.add_argument("--workers", type=int, default=1, help="CPU threads for the encoder")
+    feat.add_argument("--ray", default=None, metavar="ADDRESS",
+                      help="encode the views as tasks on the Ray cluster at ADDRESS (the images are read and the "
+                           "caches written here)")
     feat.set_defaults(run=_features)
     g.set_defaults(run=_data)
 

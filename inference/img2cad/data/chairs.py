@@ -15,9 +15,11 @@ OV = mb.OVERLAP
 BACKS = ("solid", "holes", "slats", "ladder", "upholstered", "curved")
 
 
-def generate(d):
-    """(style, program) for one random chair."""
-    style = d.pick(tuple(STYLES), (5, 3, 2, 4, 2, 2, 3))
+def generate(d, weights=None):
+    """(style, program) for one random chair; `weights` (style -> weight, see sample.style_weights)
+    default to MIXES["default"]."""
+    weights = weights or MIXES["default"]
+    style = d.pick(tuple(weights), tuple(weights.values()))
     return style, STYLES[style](d)
 
 
@@ -564,4 +566,11 @@ STYLES = {
     "stool": stool,
     "bar_stool": bar_stool,
     "bench": bench,
+}
+# Style weights of `img2cad data generate --mix`, in STYLES order. "default" must never change: it
+# is what every seed generated so far was drawn with (the benchmark's data among them).
+MIXES = {
+    "default": {"dining": 5, "armchair": 3, "club": 2, "office": 4, "stool": 2, "bar_stool": 2, "bench": 3},
+    # what homes and offices have most: plain dining chairs, framed and upholstered armchairs, office chairs
+    "home": {"dining": 8, "armchair": 4, "club": 4, "office": 4, "stool": 1, "bar_stool": 1, "bench": 1},
 }

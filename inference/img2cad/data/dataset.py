@@ -1,9 +1,10 @@
 """A generated dataset on disk, and the `Record` interface every dataset is read through.
 
 Layout of DIR (one category per folder):
-    dataset.json         what was asked for (category, seed, views, size, points) and the generator
-                         version: a rerun with other settings, or after the generator changed, is
-                         refused instead of mixing two datasets
+    dataset.json         what was asked for (category, seed, views, size, points, style mix, style
+                         set, cluttered views) and the generator version: a rerun with other
+                         settings, or after the generator changed, is refused instead of mixing
+                         two datasets
     <id>/                one sample per folder, see sample.write; complete or absent
     manifest.json        every sample's summary and split, the split lists and the statistics
     statistics.json      the statistics alone
@@ -32,7 +33,9 @@ MANIFEST_FILE = "manifest.json"
 STATISTICS_FILE = "statistics.json"
 CONTACT_SHEET = "contact_sheet.jpg"
 SPLITS = (("train", 0.8), ("val", 0.1), ("test", 0.1))
-SETTINGS = ("category", "seed", "views", "size", "points", "generator")
+SETTINGS = ("category", "seed", "views", "size", "points", "generator", "mix", "styles", "cluttered")
+# What a dataset.json written before a setting existed meant by it (so such folders still resume).
+SETTING_DEFAULTS = {"mix": "default", "styles": "all", "cluttered": 0}
 # Styles that nothing built from generated data may see (the retrieval library, and every model
 # trained from now on), so that the benchmark measures shapes beyond what training saw: the
 # "held-out-style" split of `img2cad evaluate --styles heldout`.
@@ -86,9 +89,9 @@ def check_settings(root, settings):
         return
     have = read_json(path)
     for key in ("format", "version") + SETTINGS:
-        if have.get(key) != wanted[key]:
+        if have.get(key, SETTING_DEFAULTS.get(key)) != wanted.get(key, SETTING_DEFAULTS.get(key)):
             raise DatasetError(path, "this folder holds a dataset made with %s=%r, not %r; use another --out"
-                               % (key, have.get(key), wanted[key]))
+                               % (key, have.get(key, SETTING_DEFAULTS.get(key)), wanted.get(key, SETTING_DEFAULTS.get(key))))
 
 
 def finished_sample(root, identifier):

@@ -12,11 +12,12 @@ import cv2
 import numpy as np
 
 BACKGROUNDS = ("plain", "gradient", "room", "clutter")
+CLUTTERED = ("room", "clutter")  # the photo-like busy ones (`img2cad data generate --cluttered`)
 
 
-def background(rng, size):
-    """(H, W, 3) float32 image in [0, 1] and a description of it."""
-    kind = BACKGROUNDS[rng.integers(len(BACKGROUNDS))]
+def background(rng, size, kinds=BACKGROUNDS):
+    """(H, W, 3) float32 image in [0, 1] and a description of it; its kind drawn from `kinds`."""
+    kind = kinds[rng.integers(len(kinds))]
     if kind == "plain":
         image = np.empty((size, size, 3), np.float32)
         image[:] = _colour(rng)
@@ -99,12 +100,13 @@ def soft_blur(image, sigma):
     return cv2.resize(cv2.GaussianBlur(small, (0, 0), sigma / factor), size, interpolation=cv2.INTER_LINEAR)
 
 
-def composite(rng, rgba, size):
-    """The object render (uint8 RGBA, transparent background) over a random background, with a soft
-    shadow where it meets the ground. Returns (float image, mask, description)."""
+def composite(rng, rgba, size, backgrounds=BACKGROUNDS):
+    """The object render (uint8 RGBA, transparent background) over a random background of one of
+    the kinds `backgrounds`, with a soft shadow where it meets the ground. Returns (float image,
+    mask, description)."""
     alpha = rgba[..., 3].astype(np.float32) * np.float32(1 / 255)
     mask = rgba[..., 3] >= 128
-    image, info = background(rng, size)
+    image, info = background(rng, size, backgrounds)
     if rng.random() < 0.7:
         strength = rng.uniform(0.2, 0.5)
         shadow = soft_blur(alpha, size / rng.uniform(25.0, 60.0))

@@ -179,8 +179,9 @@ class Renderer:
     def close(self):
         self.plotter.close()
 
-    def render(self, part_mesh, rng, views):
-        """`views` Views of a meshes.PartMesh: the frontal one first, then arbitrary ones."""
+    def render(self, part_mesh, rng, views, cluttered=0):
+        """`views` Views of a meshes.PartMesh: the frontal one first, then arbitrary ones; the last
+        `cluttered` of them on a photo-like busy background (photo.CLUTTERED), the others on any."""
         materials = object_materials(rng, sorted(set(part_mesh.part_labels)))  # sorted: the same in every process
         actors = self._add_meshes(part_mesh, materials)
         try:
@@ -188,7 +189,8 @@ class Renderer:
             lo, hi = vertices.min(axis=0), vertices.max(axis=0)
             centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
             kinds = sorted({m.kind for m in materials.values()})
-            return [self._view(rng, centre, radius, k == 0, kinds) for k in range(views)]
+            return [self._view(rng, centre, radius, k == 0, kinds,
+                               photo.CLUTTERED if k >= views - cluttered else photo.BACKGROUNDS) for k in range(views)]
         finally:
             for actor in actors:
                 self.plotter.remove_actor(actor, render=False)
@@ -219,7 +221,7 @@ class Renderer:
                                                 specular_power=m.specular_power, ambient=0.3, diffuse=0.85, render=False))
         return actors
 
-    def _view(self, rng, centre, radius, frontal, kinds):
+    def _view(self, rng, centre, radius, frontal, kinds, backgrounds=photo.BACKGROUNDS):
         pose = camera_pose(rng, centre, radius, frontal)
         camera = self.plotter.camera
         camera.position = tuple(pose["position"])
@@ -230,7 +232,7 @@ class Renderer:
         look = {"materials": kinds, **self._lights(rng, centre, radius)}
         self.plotter.render()  # without it the screenshot can return the previous frame
         rgba = np.asarray(self.plotter.screenshot(transparent_background=True, return_img=True))
-        image, mask, info = photo.composite(rng, rgba, self.size)
+        image, mask, info = photo.composite(rng, rgba, self.size, backgrounds)
         image, faults = photo.degrade(rng, image)
         look.update(info)
         look.update(faults)

@@ -11,6 +11,7 @@ import hashlib
 import json
 import os
 import shutil
+import tempfile
 from dataclasses import dataclass
 
 import cv2
@@ -19,10 +20,13 @@ import numpy as np
 from freecad_img2cad import program, structure
 
 from .. import kernel, meshes
-from . import chairs, renders, storage, tables
+from . import chairs, dataset, renders, storage, tables
 from .assembly import Dice
 
-GENERATORS = {"chair": chairs.generate, "table": tables.generate, "storagefurniture": storage.generate}
+MODULES = {"chair": chairs, "table": tables, "storagefurniture": storage}  # each: STYLES, MIXES, generate
+GENERATORS = {category: module.generate for category, module in MODULES.items()}
+MIXES = ("default", "home")  # style weights: the MIXES tables beside each category's STYLES
+STYLE_SETS = ("all", "training")  # training: never a held-out style (dataset.HELDOUT_STYLES)
 GENERATOR_VERSION = 1  # bump whenever a change alters what a (category, seed) generates
 MAX_ATTEMPTS = 25
 POINTS = 10000
@@ -67,26 +71,38 @@ def _check_category(category):
         raise ValueError("unknown category %r (expected one of: %s)" % (category, ", ".join(GENERATORS)))
 
 
-def draw_program(category, seed):
-    """(style, program) straight from the generator: valid as a program, not yet built."""
+def style_weights(category, mix="default", styles="all"):
+    """{style: weight} the generator of `category` draws its style from: the `mix` table (see
+    MIXES), without the held-out styles when `styles` is "training"."""
     _check_category(category)
-    style, prog = GENERATORS[category](Dice(seed))
+    tables = MODULES[category].MIXES
+    if mix not in tables:
+        raise ValueError("unknown style mix %r (expected one of: %s)" % (mix, ", ".join(tables)))
+    if styles not in STYLE_SETS:
+        raise ValueError("unknown style set %r (expected one of: %s)" % (styles, ", ".join(STYLE_SETS)))
+    held_out = dataset.HELDOUT_STYLES.get(category, ()) if styles == "training" else ()
+    return {style: w for style, w in tables[mix].items() if style not in held_out and w > 0}
+
+
+def draw_program(category, seed, mix="default", styles="all"):
+    """(style, program) straight from the generator: valid as a program, not yet built."""
+    style, prog = _drawn(category, seed, style_weights(category, mix, styles))
     program.validate(prog)
     return style, prog
 
 
-def _drawn(category, seed):
-    return GENERATORS[category](Dice(seed))  # kernel.build validates it
+def _drawn(category, seed, weights):
+    return GENERATORS[category](Dice(seed), weights)  # kernel.build validates it
 
 
-def valid_object(category, seed):
+def valid_object(category, seed, mix="default", styles="all"):
     """(attempt, style, program, part mesh, rejection reasons) of the first draw that builds."""
-    _check_category(category)
+    weights = style_weights(category, mix, styles)
     rejected = []
     for attempt in range(MAX_ATTEMPTS):
         style = "not drawn"
         try:
-            style, prog = _drawn(category, seed if attempt == 0 else derived_seed(seed, attempt))
+            style, prog = _drawn(category, seed if attempt == 0 else derived_seed(seed, attempt), weights)
             built = kernel.build(prog)
             problem = "; ".join(built.warnings) if built.warnings else None
             part_mesh = None if problem else meshes.tessellate(built)
@@ -118,12 +134,17 @@ def _renderer(size):
     return _RENDERERS[size]
 
 
-def generate(category, seed, views=2, size=512, points=POINTS, sample_id=None):
-    """The whole ground truth of one object; a plain function of its arguments."""
-    attempt, style, prog, part_mesh, rejected = valid_object(category, seed)
+def generate(category, seed, views=2, size=512, points=POINTS, sample_id=None, mix="default", styles="all",
+             cluttered=0):
+    """The whole ground truth of one object; a plain function of its arguments. `mix` and `styles`
+    choose the style weights (style_weights); the last `cluttered` views get a photo-like busy
+    background (room or clutter), the others any background."""
+    if not 0 <= cluttered <= views:
+        raise ValueError("cluttered views must be from 0 to the %d views, got %d" % (views, cluttered))
+    attempt, style, prog, part_mesh, rejected = valid_object(category, seed, mix, styles)
     pts, normals, parts = point_cloud(part_mesh, points, derived_seed(seed, "points"))
     rng = np.random.default_rng(derived_seed(seed, "render"))
-    rendered = tuple(_renderer(size).render(part_mesh, rng, views)) if views else ()
+    rendered = tuple(_renderer(size).render(part_mesh, rng, views, cluttered)) if views else ()
     text = structure.to_text(structure.structure_of(prog))
     return Sample(sample_id or "%s-%d" % (category, seed), category, seed, attempt, style, prog, text, part_mesh,
                   pts, normals, parts, rendered, rejected)
@@ -158,19 +179,64 @@ def write(sample, directory):
     Files: program.img2cad.json, structure.txt, mesh.npz (vertices, faces, face_parts,
     part_names, part_labels), points.npz (points, normals, part_ids, label_ids, vocabulary),
     view_KK.jpg / view_KK_mask.png / view_KK.json (camera and randomisation), sample.json."""
-    parent = os.path.dirname(os.path.abspath(directory))
-    tmp = os.path.join(parent, "%s%s-%d-%s" % (TEMP_PREFIX, sample.id, os.getpid(), os.urandom(4).hex()))
-    os.mkdir(tmp)  # unlike mkdtemp, an ordinary folder's mode
-    try:
+    def fill(tmp):
         _write_files(sample, tmp)
         record = summary(sample)
         with open(os.path.join(tmp, SAMPLE_FILE), "w", encoding="utf-8") as f:
             json.dump(record, f, indent=1)
+        return record
+
+    return _atomic_folder(directory, sample.id, fill)
+
+
+def files_of(sample):
+    """{file name: bytes} of the folder `write` makes, made in a local temp folder: what a remote
+    worker (`img2cad data generate --ray`) sends back to be stored by `write_files`."""
+    with tempfile.TemporaryDirectory(prefix=TEMP_PREFIX) as tmp:
+        folder = os.path.join(tmp, sample.id)
+        write(sample, folder)
+        out = {}
+        for name in sorted(os.listdir(folder)):
+            with open(os.path.join(folder, name), "rb") as f:
+                out[name] = f.read()
+        return out
+
+
+def write_files(files, directory):
+    """Store `files_of`'s files into `directory` as atomically as `write`; returns the summary."""
+    def fill(tmp):
+        for name, data in files.items():
+            if os.path.basename(name) != name or name.startswith("."):
+                raise OSError("refusing the file name %r" % name)
+            with open(os.path.join(tmp, name), "wb") as f:
+                f.write(data)
+        return json.loads(files[SAMPLE_FILE].decode("utf-8"))
+
+    return _atomic_folder(directory, os.path.basename(directory), fill)
+
+
+def _atomic_folder(directory, identifier, fill):
+    """fill(temp folder) beside `directory`, then one rename: the folder is complete or absent."""
+    parent = os.path.dirname(os.path.abspath(directory))
+    tmp = os.path.join(parent, "%s%s-%d-%s" % (TEMP_PREFIX, identifier, os.getpid(), os.urandom(4).hex()))
+    os.mkdir(tmp)  # unlike mkdtemp, an ordinary folder's mode
+    try:
+        record = fill(tmp)
         os.rename(tmp, directory)
         return record
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def temp_owner(name):
+    """The sample id a temp folder of `write` was made for (None: not one of its names)."""
+    if not name.startswith(TEMP_PREFIX):
+        return None
+    parts = name[len(TEMP_PREFIX):].rsplit("-", 2)
+    if len(parts) != 3 or not parts[1].isdigit():
+        return None
+    return parts[0]
 
 
 def _write_files(sample, folder):

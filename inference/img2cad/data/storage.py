@@ -18,9 +18,11 @@ GAP = 3.0  # mm between neighbouring fronts
 LOOKS = ("slab", "shaker", "glazed")
 
 
-def generate(d):
-    """(style, program) for one random piece of storage furniture."""
-    style = d.pick(tuple(STYLES), (3, 3, 2, 3, 3, 2))
+def generate(d, weights=None):
+    """(style, program) for one random piece of storage furniture; `weights` (style -> weight, see
+    sample.style_weights) default to MIXES["default"]."""
+    weights = weights or MIXES["default"]
+    style = d.pick(tuple(weights), tuple(weights.values()))
     return style, STYLES[style](d)
 
 
@@ -392,4 +394,12 @@ STYLES = {
     "nightstand": nightstand,
     "sideboard": sideboard,
     "open_shelving": open_shelving,
+}
+# Style weights of `img2cad data generate --mix`, in STYLES order. "default" must never change: it
+# is what every seed generated so far was drawn with (the benchmark's data among them).
+MIXES = {
+    "default": {"cabinet": 3, "bookcase": 3, "wardrobe": 2, "nightstand": 3, "sideboard": 3, "open_shelving": 2},
+    # what homes and offices have most: bookcases (a closed carcass with a back panel), then cabinets
+    # and grid shelving (open_shelving: cube grids, racks; a held-out style, dropped by --styles training)
+    "home": {"cabinet": 3, "bookcase": 6, "wardrobe": 2, "nightstand": 2, "sideboard": 2, "open_shelving": 3},
 }

@@ -16,9 +16,11 @@ AXISYMMETRIC_ORDER = 8  # a round table on a round base: any order holds; 8 stan
 TOPS = ("rect", "rounded", "round", "oval", "racetrack")
 
 
-def generate(d):
-    """(style, program) for one random table."""
-    style = d.pick(tuple(STYLES), (4, 3, 3, 3, 2, 3))
+def generate(d, weights=None):
+    """(style, program) for one random table; `weights` (style -> weight, see sample.style_weights)
+    default to MIXES["default"]."""
+    weights = weights or MIXES["default"]
+    style = d.pick(tuple(weights), tuple(weights.values()))
     return style, STYLES[style](d)
 
 
@@ -318,4 +320,11 @@ STYLES = {
     "desk": desk,
     "trestle": trestle,
     "pedestal": pedestal,
+}
+# Style weights of `img2cad data generate --mix`, in STYLES order. "default" must never change: it
+# is what every seed generated so far was drawn with (the benchmark's data among them).
+MIXES = {
+    "default": {"dining": 4, "coffee": 3, "side": 3, "desk": 3, "trestle": 2, "pedestal": 3},
+    # what homes and offices have most: four-leg dining and coffee tables, then desks
+    "home": {"dining": 6, "coffee": 5, "side": 2, "desk": 3, "trestle": 1, "pedestal": 1},
 }

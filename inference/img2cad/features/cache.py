@@ -59,21 +59,36 @@ def pending(records, weights_id):
     return out
 
 
-def compute(work, encoder, batch_size=BATCH, on_sample=None):
+def compute(work, encoder, batch_size=BATCH, on_sample=None, ray_address=None):
     """Encode and write the views of `work` (from `pending`), several samples per forward pass.
-    Returns [(path, reason)] of the views that failed; `on_sample()` is called per sample done."""
+    Returns [(path, reason)] of the views that failed; `on_sample()` is called per sample done.
+    With `ray_address` the forward passes run as tasks on that Ray cluster (clitools.ray_unordered),
+    each worker with an encoder of its own; reading and writing stay here."""
     failures = []
-    for chunk in _chunks(work, batch_size):
-        images, targets = [], []
-        for record, views in chunk:
-            for k in views:
-                try:
-                    images.append(record.image(k))
-                    targets.append((record, k))
-                except (OSError, ValueError) as e:
-                    failures.append((record.images[k], "cannot read the image (%s)" % e))
-        features = encoder.encode(images) if images else {}
+
+    def batches():  # ((chunk, targets), images), the images read here
+        for chunk in _chunks(work, batch_size):
+            images, targets = [], []
+            for record, views in chunk:
+                for k in views:
+                    try:
+                        images.append(record.image(k))
+                        targets.append((record, k))
+                    except (OSError, ValueError) as e:
+                        failures.append((record.images[k], "cannot read the image (%s)" % e))
+            yield (chunk, targets), images
+
+    if ray_address:
+        from .. import clitools
+
+        results = clitools.ray_unordered(ray_address, _encode_remote, batches())
+    else:
+        results = ((key, encoder.encode(images) if images else {}, None) for key, images in batches())
+    for (chunk, targets), features, error in results:
         for i, (record, k) in enumerate(targets):
+            if error:
+                failures.append((record.images[k], error))
+                continue
             try:
                 _write(path_of(record, k), {name: features[name][i] for name in ARRAYS}, encoder.id)
             except OSError as e:
@@ -82,6 +97,21 @@ def compute(work, encoder, batch_size=BATCH, on_sample=None):
             for _ in chunk:
                 on_sample()
     return failures
+
+
+_REMOTE = {}
+
+
+def _encode_remote(images):
+    """On a Ray worker: the features of `images` (float16, as cached) by this process's encoder."""
+    if not images:
+        return {}
+    if "encoder" not in _REMOTE:
+        from .efficientnet import Encoder
+
+        _REMOTE["encoder"] = Encoder(threads=1)
+    features = _REMOTE["encoder"].encode(images)
+    return {name: np.asarray(features[name], np.float16) for name in ARRAYS}
 
 
 def ensure(records, encoder, batch_size=BATCH):
