@@ -1,6 +1,6 @@
 """The retrieval library: built from generated data without the held-out styles, saved and
-loaded intact, its nearest program found by embedding, and a library of other image
-features refused."""
+loaded intact, its nearest program found by embedding and by silhouette, and a library of
+other image features or another silhouette bank refused."""
 
 import numpy as np
 import pytest
@@ -8,6 +8,8 @@ import pytest
 from freecad_img2cad import program
 from img2cad import library
 from img2cad.data import dataset
+from img2cad.fit import raster, viewpoint
+from img2cad.server import camera
 
 from cli_runner import generate_dataset, run_cli
 
@@ -53,9 +55,30 @@ def test_the_nearest_program_of_a_library_view_is_its_own(chairs):
     encoder = ColourEncoder()
     lib = library.build(records, encoder, "chair")
     for r in records[:4]:
-        (prog, ident, similarity), *_ = lib.nearest(encoder.embed([library.framed(r)])[0], k=3)
-        assert ident == r.id and similarity == pytest.approx(1.0, abs=1e-2)
-        assert prog.metadata["candidate"] == {"source": "library", "id": r.id}
+        nearest, *_ = lib.nearest(encoder.embed([library.framed(r)])[0], k=3)
+        assert nearest.id == r.id and nearest.similarity == pytest.approx(1.0, abs=1e-2) and nearest.view is None
+        assert nearest.program.metadata["candidate"] == {"source": "library", "id": r.id}
+
+
+def test_the_silhouette_finds_the_program_whose_outline_the_mask_has(chairs):
+    """A blank embedding ties every program; the mask of one program's view then picks it,
+    with a bank view near the one it was drawn from."""
+    records = [r for r in dataset.records(chairs) if not dataset.is_heldout(r)]
+    lib = library.build(records, ColourEncoder(), "chair")
+    blank = np.zeros(lib.mean.shape, np.float32) + lib.mean
+    for r in records[:4]:
+        azimuth = 40.0
+        mask = raster.rasterize(raster.Scene.of(r.program()), _look(r.program(), azimuth), 128)
+        nearest, *_ = lib.nearest(blank, k=2, mask=mask)
+        assert nearest.id == r.id
+        assert abs((nearest.view[0] - azimuth + 180) % 360 - 180) <= 40 or \
+            abs((nearest.view[0] - azimuth) % 360 - 180) <= 40  # a mirror-symmetric object looks the same from behind
+
+
+def _look(prog, azimuth):
+    scene = raster.Scene.of(prog)
+    centre, radius = camera.sphere(scene.vertices)
+    return viewpoint.look(centre, radius, viewpoint.start(azimuth, 22.0), 128)
 
 
 def test_a_library_of_other_features_or_no_file_is_a_clear_error(chairs, tmp_path):
@@ -65,6 +88,11 @@ def test_a_library_of_other_features_or_no_file_is_a_clear_error(chairs, tmp_pat
         library.load_checked(path, "efficientnet@ffffffffffffffff")
     with pytest.raises(library.LibraryError, match="no retrieval library"):
         library.load(str(tmp_path / "missing.npz"))
+    z = dict(np.load(path))
+    z["silhouettes_shape"] = z["silhouettes_shape"] - (0, 1, 0)
+    np.savez(str(tmp_path / "other-bank.npz"), **z)
+    with pytest.raises(library.LibraryError, match="another bank"):
+        library.load(str(tmp_path / "other-bank.npz"))
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     with pytest.raises(library.LibraryError, match="unreadable"):
         library.load(str(tmp_path / "bad.npz"))

@@ -1,29 +1,41 @@
 """The retrieval library: training programs of one category with the frozen image embedding
-of their frontal render, shipped small, so a photo's nearest programs are candidates.
+of their frontal render and their silhouettes, shipped small, so a photo's nearest programs
+are candidates.
 
 One `.npz` per category in weights/: the embeddings of the frontal views framed as
 pre-processing frames a photo (float16, L2-normalised, projected onto
 the library's first PCA_DIMS principal axes of the frozen encoder's pooled features, the
-projection stored with them), every program as zlib-compressed JSON, the object ids and
-styles, and the encoder's weights id (a library built with other features is refused).
+projection stored with them), each program's silhouette bank (fit.bank: a ring of views,
+bit-packed, xz-compressed: a third smaller than the npz's deflate), every program as zlib-compressed JSON, the object ids and styles, and the
+encoder's weights id (a library built with other features is refused).
+
+A photo's neighbours are ranked by the embedding's cosine similarity and, when the photo's
+object mask is known, by how well the best view of each silhouette bank matches it: both
+standardised over the library and summed with SHAPE_WEIGHT on the silhouette. On the
+benchmark the mask alone picked better tables and storage than the embedding, the
+embedding better chairs, and the sum better than either (docs/benchmarks.md).
 Held-out styles (data.dataset.HELDOUT_STYLES) are never put in, so the benchmark's
 held-out split stays unseen. `img2cad library build` makes one from generated datasets.
 """
 
 import json
+import lzma
 import os
 import sys
 import zlib
+from dataclasses import dataclass
 
 import numpy as np
 
 from freecad_img2cad import program
 
 from .data import dataset
+from .fit import bank
 
 FORMAT = "img2cad-library"
-VERSION = 1
+VERSION = 2
 PCA_DIMS = 256
+SHAPE_WEIGHT = 2.0  # the silhouette's standardised score against the embedding's
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 EMBED_BATCH = 32
 
@@ -46,11 +58,19 @@ def shipped_path(category):
     return os.path.join(WEIGHTS_DIR, "library-%s.npz" % category)
 
 
+@dataclass
+class Neighbour:
+    program: object  # metadata.candidate says it came from the library
+    id: str
+    similarity: float  # the embedding's cosine similarity
+    view: object  # the bank's best viewpoint for the mask (fit.viewpoint numbers), None without a mask
+
+
 class Library:
-    def __init__(self, category, mean, axes, embeddings, blobs, ids, styles, encoder_id, meta):
+    def __init__(self, category, mean, axes, embeddings, silhouettes, blobs, ids, styles, encoder_id, meta):
         self.category, self.mean, self.axes = category, mean, axes
-        self.embeddings, self.blobs, self.ids, self.styles = embeddings, blobs, ids, styles
-        self.encoder_id, self.meta = encoder_id, meta
+        self.embeddings, self.silhouettes, self.blobs = embeddings, silhouettes, blobs
+        self.ids, self.styles, self.encoder_id, self.meta = ids, styles, encoder_id, meta
 
     def __len__(self):
         return len(self.ids)
@@ -60,11 +80,23 @@ class Library:
         z = (np.asarray(vectors, np.float32) - self.mean) @ self.axes.T
         return z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
 
-    def nearest(self, vector, k=1):
-        """[(program, object id, cosine similarity)] of the k nearest programs, nearest first."""
+    def scores(self, vector, mask=None):
+        """Per program: the embedding's cosine similarity, and with a mask the silhouette IoU
+        at its bank's best view and that view's index (else None, None)."""
         similarity = self.embeddings.astype(np.float32) @ self.project(vector[None])[0]
-        order = np.argsort(-similarity, kind="stable")[:k]
-        return [(self.program(i), self.ids[i], float(similarity[i])) for i in order]
+        if mask is None or not np.any(mask):
+            return similarity, None, None
+        overlap = bank.ious(self.silhouettes, mask)
+        return similarity, overlap.max(axis=1), overlap.argmax(axis=1)
+
+    def nearest(self, vector, k=1, mask=None, shape_weight=SHAPE_WEIGHT):
+        """The k nearest Neighbours of an image embedding, nearest first; with the photo's
+        object `mask`, its silhouette counts too (see the module's docstring)."""
+        similarity, overlap, views = self.scores(vector, mask)
+        score = similarity if overlap is None else _standardised(similarity) + shape_weight * _standardised(overlap)
+        order = np.argsort(-score, kind="stable")[:k]
+        return [Neighbour(self.program(i), self.ids[i], float(similarity[i]),
+                          None if views is None else tuple(float(v) for v in bank.VIEWS[views[i]])) for i in order]
 
     def program(self, i):
         prog = program.loads(zlib.decompress(self.blobs[i]).decode("utf-8"), "%s[%s]" % (self.category, self.ids[i]))
@@ -76,6 +108,8 @@ class Library:
         tmp = path + ".tmp.npz"
         np.savez_compressed(tmp, mean=self.mean.astype(np.float32), axes=self.axes.astype(np.float16),
                             embeddings=self.embeddings.astype(np.float16),
+                            silhouettes_xz=np.frombuffer(lzma.compress(self.silhouettes.tobytes()), np.uint8),
+                            silhouettes_shape=np.array(self.silhouettes.shape, np.int64),
                             blob=np.frombuffer(b"".join(self.blobs), np.uint8), offsets=offsets,
                             ids=np.array(self.ids), styles=np.array(self.styles),
                             meta=np.array(json.dumps(dict(self.meta, format=FORMAT, version=VERSION,
@@ -93,12 +127,21 @@ def load(path):
                 raise LibraryError(path, "not an img2cad library of version %d" % VERSION)
             blob, offsets = z["blob"].tobytes(), z["offsets"]
             blobs = [blob[offsets[i]:offsets[i + 1]] for i in range(len(offsets) - 1)]
-            return Library(meta["category"], z["mean"], z["axes"].astype(np.float32), z["embeddings"], blobs,
-                           [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta)
-    except (OSError, ValueError, KeyError) as e:
+            shape = tuple(int(v) for v in z["silhouettes_shape"])
+            if shape[1:] != (len(bank.VIEWS), bank.BYTES):
+                raise LibraryError(path, "silhouettes of another bank (%s); rebuild it with `img2cad library build`"
+                                   % (shape[1:],))
+            silhouettes = np.frombuffer(lzma.decompress(z["silhouettes_xz"].tobytes()), np.uint8).reshape(shape)
+            return Library(meta["category"], z["mean"], z["axes"].astype(np.float32), z["embeddings"], silhouettes,
+                           blobs, [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta)
+    except (OSError, ValueError, KeyError, lzma.LZMAError) as e:
         if isinstance(e, LibraryError):
             raise
         raise LibraryError(path, "unreadable library (%s)" % e) from None
+
+
+def _standardised(values):
+    return (values - values.mean()) / max(float(values.std()), 1e-9)
 
 
 def load_checked(path, encoder_id):
@@ -110,22 +153,25 @@ def load_checked(path, encoder_id):
 
 
 def build(records, encoder, category, progress=None):
-    """A Library of the records' frontal views (held-out styles left out)."""
+    """A Library of the records' frontal views and silhouette banks (held-out styles left out)."""
     kept = [r for r in records if r.category == category and not dataset.is_heldout(r) and r.images]
     if not kept:
         raise ValueError("no %s objects outside the held-out styles to build a library from" % category)
-    vectors = []
+    programs = [r.program() for r in kept]
+    vectors, silhouettes = [], []
     for i in range(0, len(kept), EMBED_BATCH):
         vectors.append(encoder.embed([framed(r) for r in kept[i:i + EMBED_BATCH]]))
+        silhouettes.extend(bank.silhouettes(p) for p in programs[i:i + EMBED_BATCH])
         if progress:
             progress(min(i + EMBED_BATCH, len(kept)), len(kept))
     vectors = np.concatenate(vectors).astype(np.float32)
     mean = vectors.mean(axis=0)
     _, _, vt = np.linalg.svd(vectors - mean, full_matrices=False)
     axes = vt[:min(PCA_DIMS, len(vt))].astype(np.float16).astype(np.float32)
-    lib = Library(category, mean, axes, None, [], [r.id for r in kept], [r.style for r in kept], encoder.id, {})
+    lib = Library(category, mean, axes, None, np.stack(silhouettes), [], [r.id for r in kept],
+                  [r.style for r in kept], encoder.id, {})
     lib.embeddings = lib.project(vectors).astype(np.float16)
-    lib.blobs = [zlib.compress(program.dumps(r.program()).encode("utf-8"), 9) for r in kept]
+    lib.blobs = [zlib.compress(program.dumps(p).encode("utf-8"), 9) for p in programs]
     lib.meta = {"objects": len(kept), "styles": sorted(set(lib.styles)),
                 "heldout_styles_excluded": list(dataset.HELDOUT_STYLES.get(category, ()))}
     return lib
@@ -149,7 +195,7 @@ def main(args):
         return 1
     try:
         lib = build(records, Encoder(threads=args.threads), categories[0],
-                    lambda done, total: print("\rembedding %d/%d" % (done, total), end="", file=sys.stderr))
+                    lambda done, total: print("\rembedding and drawing %d/%d" % (done, total), end="", file=sys.stderr))
     except ValueError as e:
         print("\nerror: %s" % e, file=sys.stderr)
         return 1

@@ -3,9 +3,11 @@
 
 Candidates come from every source, each recorded in its program's `metadata.candidate`:
 - "structure": stage 2's sample for each of stage 1's top structures (the paper's pipeline);
-- "library": the nearest training programs by frozen image embedding (library.py), as they are;
+- "library": the nearest training programs by frozen image embedding and, with a mask, by
+  silhouette (library.py), as they are;
 - "library-structure": stage 2's sample for the structures of the nearest few of those.
-Every candidate's contacts are repaired (fit.contacts). The prior order is the nearest
+Stage 2's samples have their contacts repaired (fit.contacts); the library's programs are
+the generator's own and touch already (repair changed none of 152 sampled). The prior order is the nearest
 library program, stage 2's samples, then the other library programs. With `fit` on, each is
 drawn against the photo's object mask from its best camera (the screen) and the order is
 revised by mask IoU (`rank`); fit full also fits the best one's camera and attributes
@@ -18,9 +20,11 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from freecad_img2cad import program, structure
 
-from .fit import contacts, fitting
+from .fit import contacts, fitting, viewpoint
 from .stage2 import TEMPERATURE
 
 FIT_MODES = ("off", "fast", "full")  # fast: screen and rank; full: also fit the best candidate's attributes
@@ -50,6 +54,7 @@ class Candidate:
     source: str
     score: float  # the ranking key: the fitted or screened IoU, else stage 1's order
     notes: list = field(default_factory=list)
+    view: tuple = None  # where its camera search starts (the library bank's best view); None: near the first one's
 
 
 class Models:
@@ -141,13 +146,13 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
         with timer("retrieve"):
             try:
                 vector = models.encoder().embed([image])[0]
-                neighbours = models.library(category).nearest(vector, options.retrieved)
+                neighbours = models.library(category).nearest(vector, options.retrieved, mask)
             except ModelUnavailable as e:
                 report["notes"].append(str(e))
         progress("retrieve", 0.2, "%d library program(s)" % len(neighbours))
     if "library-structure" in options.sources:
-        for place, (prog, ident, _) in enumerate(neighbours[:options.restructured]):
-            pool.append(("library-structure", structure.structure_of(prog), ident, place, 1))
+        for place, n in enumerate(neighbours[:options.restructured]):
+            pool.append(("library-structure", structure.structure_of(n.program), n.id, place, 1))
     candidates = []
     with timer("assemble"):
         for number, (source, struct, ident, place, count) in enumerate(pool):
@@ -157,10 +162,10 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
             progress("assemble", 0.2 + 0.3 * (number + 1) / len(pool),
                      "stage 2: %d of %d structure(s)" % (number + 1, len(pool)))
     if "library" in options.sources:  # the nearest program is the prior choice: it goes first
-        retrieved = [_candidate(prog, "library", ident, place) for place, (prog, ident, _) in enumerate(neighbours)]
+        retrieved = [_candidate(n.program, "library", n.id, place, n.view) for place, n in enumerate(neighbours)]
         candidates = retrieved[:1] + candidates + retrieved[1:]
     with timer("contacts"):
-        candidates = [repaired(c) for c in candidates]
+        candidates = [c if c.source == "library" else repaired(c) for c in candidates]
     if not candidates:
         return [], report
     with timer("fit"):
@@ -186,7 +191,8 @@ def rank(candidates, mask, mode, fitted=1, check=None, progress=None):
     target = fitting.target(mask)
     view = None
     for k, c in enumerate(candidates):
-        iou, found = fitting.screen(c.program, target, view, check)
+        starts = [np.asarray(c.view, float)] if c.view is not None else viewpoint.around(view)
+        iou, found = fitting.screen(c.program, target, starts, check)
         view = view if view is not None else found
         c.score = iou - (CHALLENGER_MARGIN if k else 0.0)
         _mark(c, {"status": "screened", "mode": mode, "iou": round(iou, 4), "camera": [round(float(v), 4) for v in found]})
@@ -195,7 +201,7 @@ def rank(candidates, mask, mode, fitted=1, check=None, progress=None):
     if mode == "full":
         for k, c in enumerate(candidates[:fitted]):
             screened = c.program.metadata["fit"]
-            done = fitting.fit(c.program, target, mode, screened["camera"], check, seed=k)
+            done = fitting.fit(c.program, target, mode, [np.asarray(screened["camera"], float)], check, seed=k)
             if done.iou >= screened["iou"] + FIT_GAIN:
                 c.program = _with_metadata(done.program, c.program.metadata)
                 c.score += done.iou - screened["iou"]
@@ -247,11 +253,11 @@ def _sampling_progress(progress, check, number, structures):
     return on_step
 
 
-def _candidate(prog, source, ident, rank):
+def _candidate(prog, source, ident, rank, view=None):
     meta = {"source": source, "rank": float(rank)}
     if ident:
         meta["id"] = ident
-    return Candidate(_with_metadata(prog, dict(prog.metadata, candidate=meta)), source, -float(rank))
+    return Candidate(_with_metadata(prog, dict(prog.metadata, candidate=meta)), source, -float(rank), view=view)
 
 
 def repaired(candidate):

@@ -15,6 +15,7 @@ copies following their first instance). The steps:
 """
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 
@@ -74,12 +75,23 @@ class Problem:
         self.prog, self.mask, self.check = prog, mask, check or (lambda: None)
         self.box = _box(mask)
         self.scene = raster.Scene.of(prog)
-        self.moves = moves.Moves(prog)
-        self.sigmas = self.moves.sigmas()
-        self.vertex_part = np.zeros(len(self.scene.vertices), np.int64)
-        self.vertex_part[self.scene.triangles.ravel()] = np.repeat(self.scene.part_of_triangle, 3)
         self.centre, self.radius = photo_camera.sphere(self.scene.vertices)
         self.evaluations = 0
+
+    @functools.cached_property
+    def moves(self):
+        """The free attributes; made on first use: a screen never moves anything."""
+        return moves.Moves(self.prog)
+
+    @functools.cached_property
+    def sigmas(self):
+        return self.moves.sigmas()
+
+    @functools.cached_property
+    def vertex_part(self):
+        owner = np.zeros(len(self.scene.vertices), np.int64)
+        owner[self.scene.triangles.ravel()] = np.repeat(self.scene.part_of_triangle, 3)
+        return owner
 
     def posed(self, x):
         """The scene's vertices under the moves `x` (each part's affine)."""
@@ -183,12 +195,12 @@ def _box(mask):
     return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
 
 
-def fit(prog, mask, mode="fast", view=None, check=None, seed=0):
-    """Fitted `prog` to `mask` (a bool image at SIDE px, see `target`). `view`: a viewpoint to
-    start the camera search from (another candidate's) instead of the whole grid."""
+def fit(prog, mask, mode="fast", starts=None, check=None, seed=0):
+    """Fitted `prog` to `mask` (a bool image at SIDE px, see `target`). `starts`: viewpoints
+    to start the camera search from (another candidate's, the library bank's best) instead
+    of the whole grid."""
     started = time.monotonic()
     problem = Problem(prog, mask, check)
-    starts = viewpoint.around(view)
     view, start_iou = problem.camera_search(starts)
     unmoved = problem.result(view, np.zeros(problem.moves.dims), start_iou, started)
     if mode not in BUDGETS:
@@ -198,10 +210,7 @@ def fit(prog, mask, mode="fast", view=None, check=None, seed=0):
                                                                      evaluations=moved.evaluations)
 
 
-def screen(prog, mask, view=None, check=None):
-    """(IoU, viewpoint) of the candidate as it is, under its best camera: the cheap first pass
-    that decides which candidates are worth a full fit."""
-    problem = Problem(prog, mask, check)
-    starts = viewpoint.around(view)
-    view, value = problem.camera_search(starts)
-    return value, view
+def screen(prog, mask, starts=None, check=None):
+    """(IoU, viewpoint) of the candidate as it is, under its best camera from `starts` (None:
+    the whole grid): the cheap first pass that decides which candidates are worth a full fit."""
+    return Problem(prog, mask, check).camera_search(starts)[::-1]
