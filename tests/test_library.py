@@ -8,7 +8,7 @@ import pytest
 from freecad_img2cad import program
 from img2cad import library
 from img2cad.data import dataset
-from img2cad.fit import raster, viewpoint
+from img2cad.fit import bank, raster, viewpoint
 from img2cad.server import camera
 
 from cli_runner import generate_dataset, run_cli
@@ -103,3 +103,18 @@ def test_the_build_command_refuses_mixed_categories(chairs, tmp_path, capsys):
     assert run_cli(["library", "build", "--data", chairs, "--data", tables, "--out", str(tmp_path / "x.npz")]) == 1
     assert "one category" in capsys.readouterr().err
     assert not (tmp_path / "x.npz").exists()
+
+
+def test_the_silhouette_compare_ignores_where_and_how_large_the_object_is_in_the_photo():
+    """The photo's crop and zoom are unknown: the same outline, moved and scaled, matches
+    itself (IoU near 1), and a different aspect ratio does not."""
+    tall = np.zeros((200, 200), bool)
+    tall[20:180, 60:120] = True
+    moved = np.zeros((300, 300), bool)
+    moved[150:230, 10:40] = True  # half the size, elsewhere
+    wide = np.zeros((200, 200), bool)
+    wide[60:120, 20:180] = True
+    packed = np.packbits(bank.normalised(tall).ravel())[None, None]
+    assert bank.ious(packed, moved)[0, 0] > 0.9
+    assert bank.ious(packed, wide)[0, 0] < 0.5
+    assert not bank.normalised(np.zeros((10, 10), bool)).any()

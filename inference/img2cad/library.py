@@ -35,7 +35,7 @@ from .fit import bank
 FORMAT = "img2cad-library"
 VERSION = 2
 PCA_DIMS = 256
-SHAPE_WEIGHT = 2.0  # the silhouette's standardised score against the embedding's
+SHAPE_WEIGHT = 1.0  # the silhouette's standardised score against the embedding's
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights")
 EMBED_BATCH = 32
 
