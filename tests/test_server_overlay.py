@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from img2cad.data import sample
+from img2cad import pipeline
 from img2cad.server import camera, overlay
 
 
@@ -46,3 +47,17 @@ def test_the_overlay_draws_the_model_over_the_object_beside_the_photo(render):
     straight_on = camera.Search(render.part_mesh.mesh, view.mask).view(0.0, 0.0, 40.0)  # a fixed camera, fitted
     _, covered_straight_on = overlay.draw(render.part_mesh, straight_on, view.mask.shape)
     assert iou(covered_straight_on, view.mask) < iou(covered, view.mask) - 0.1
+
+
+def test_the_overlay_draws_the_model_from_the_camera_the_fit_chose(render):
+    """What the user sees over the photo is the fit's own answer: the camera in the program's
+    metadata.fit, not a second estimate."""
+    view = render.views[0]
+    ranked = pipeline.rank([pipeline.Candidate(render.program, "library", 0.0)], view.mask, "fast")
+    fit = ranked[0].program.metadata["fit"]
+    picture, found = overlay.picture(view.image, view.mask, render.part_mesh, fit)
+    assert (found.azimuth, found.elevation, found.fov) == tuple(fit["camera"][:3]) and found.iou == fit["iou"]
+    _, covered = overlay.draw(render.part_mesh, found, view.mask.shape)
+    assert iou(covered, view.mask) > 0.85
+    unfitted = overlay.picture(view.image, view.mask, render.part_mesh, {"status": "off", "mode": "off"})[1]
+    assert unfitted.azimuth == pytest.approx(camera.estimate(render.part_mesh.mesh, view.mask).azimuth)

@@ -73,7 +73,7 @@ class Problem:
 
     def __init__(self, prog, mask, check=None):
         self.prog, self.mask, self.check = prog, mask, check or (lambda: None)
-        self.box = _box(mask)
+        self.box = mask_box(mask)
         self.scene = raster.Scene.of(prog)
         self.centre, self.radius = photo_camera.sphere(self.scene.vertices)
         self.evaluations = 0
@@ -190,7 +190,8 @@ class Problem:
                       self.evaluations, time.monotonic() - started, list(report.get("changes", ())))
 
 
-def _box(mask):
+def mask_box(mask):
+    """(x0, y0, x1, y1) pixel box of a non-empty mask, the target of the 2-D box fit."""
     ys, xs = np.nonzero(mask)
     return float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1)
 

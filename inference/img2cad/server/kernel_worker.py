@@ -142,8 +142,8 @@ def _read_requests(requests, queued):
 def build_outputs(request):
     """Build request["program"] (a program dict) and return its summary plus the requested
     file contents: "stl" (bytes), "step" (text), "thumbnail" (PNG bytes), "overlay" (PNG bytes
-    of the model drawn over request["photo"], an RGB array, from the camera estimated from
-    request["mask"], described in "camera")."""
+    of the model drawn over request["photo"], an RGB array, from the fit's camera or else one
+    estimated from request["mask"], described in "camera")."""
     from .. import kernel, meshes, render
     from . import overlay
 
@@ -165,7 +165,7 @@ def build_outputs(request):
     if "thumbnail" in formats:
         outputs["thumbnail"] = _png(render.render_image(part_mesh, tuple(request.get("thumbnail_size", (256, 192)))))
     if "overlay" in formats and request.get("photo") is not None:
-        picture, view = overlay.picture(request["photo"], request["mask"], part_mesh)
+        picture, view = overlay.picture(request["photo"], request["mask"], part_mesh, prog.metadata.get("fit"))
         outputs["overlay"] = _png(picture)
         if view is not None:
             outputs["camera"] = {"azimuth_deg": view.azimuth, "elevation_deg": view.elevation, "fov_deg": view.fov,

@@ -1,6 +1,8 @@
 """The input photo beside the predicted model drawn over it, so the user can judge the fit.
 
-The camera is estimated from the photo's object mask (camera.py), the model is drawn from it
+The camera is the one the fit to the photo chose (the program's metadata.fit.camera, see
+img2cad.fit.viewpoint), else it is estimated here from the photo's object mask (camera.py).
+The model is drawn from it
 by a small software rasteriser (front faces, far to near, flat shading in the part colours)
 fitted onto the mask, then blended over the photo with the mask outline on top. The same
 projection scores the camera and draws the picture, so what the search fitted is what the
@@ -12,6 +14,7 @@ import numpy as np
 
 from freecad_img2cad.palette import label_colour
 
+from ..fit import fitting, viewpoint
 from . import camera
 
 OPACITY = 0.6
@@ -20,10 +23,11 @@ AMBIENT = 0.45  # share of a part's colour that faces turned away from the light
 SUBPIXEL_BITS = 4
 
 
-def picture(photo, mask, part_mesh):
+def picture(photo, mask, part_mesh, fit=None):
     """((H, 2W, 3) uint8: `photo` and beside it the model drawn over it, camera.View or None).
-    With an empty mask the photo is shown twice with nothing drawn."""
-    view = camera.estimate(part_mesh.mesh, mask)
+    `fit`: the program's metadata.fit; its camera is used when it has one. With an empty mask
+    the photo is shown twice with nothing drawn."""
+    view = fitted_view(part_mesh.mesh, mask, fit) if (fit or {}).get("camera") else camera.estimate(part_mesh.mesh, mask)
     out = photo.astype(np.float32)
     if view is not None:
         drawn, covered = draw(part_mesh, view, photo.shape[:2])
@@ -33,6 +37,22 @@ def picture(photo, mask, part_mesh):
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     cv2.drawContours(out, contours, -1, OUTLINE_RGB, max(1, round(min(height, width) / 300)))
     return np.hstack([photo, out]), view
+
+
+def fitted_view(mesh, mask, fit):
+    """The camera.View of the fit's six viewpoint numbers for this mask (its box fit included,
+    so the identity maps camera pixels to the photo's), or None for an empty mask."""
+    if not mask.any():
+        return None
+    params = np.asarray(fit["camera"], float)
+    vertices = np.asarray(mesh.vertices, float)
+    centre, radius = camera.sphere(vertices)
+    side = mask.shape[1]
+    cam = viewpoint.fitted(viewpoint.look(centre, radius, params, side), vertices, fitting.mask_box(mask), params, side)
+    if cam is None:
+        return None
+    return camera.View(float(params[0]), float(params[1]), float(params[2]), float(fit.get("iou", 0.0)), cam,
+                       np.array(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0))))
 
 
 def draw(part_mesh, view, shape):
