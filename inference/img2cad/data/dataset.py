@@ -80,6 +80,11 @@ def read_json(path):
         raise DatasetError(path, "not valid JSON (%s)" % e) from None
 
 
+def setting(settings, key):
+    """A dataset setting, with its default for folders made before the setting existed."""
+    return settings.get(key, SETTING_DEFAULTS.get(key))
+
+
 def check_settings(root, settings):
     """Record the settings of a new dataset, or refuse settings that differ from the existing ones."""
     path = os.path.join(root, CONFIG_FILE)
@@ -89,9 +94,9 @@ def check_settings(root, settings):
         return
     have = read_json(path)
     for key in ("format", "version") + SETTINGS:
-        if have.get(key, SETTING_DEFAULTS.get(key)) != wanted.get(key, SETTING_DEFAULTS.get(key)):
+        if setting(have, key) != setting(wanted, key):
             raise DatasetError(path, "this folder holds a dataset made with %s=%r, not %r; use another --out"
-                               % (key, have.get(key, SETTING_DEFAULTS.get(key)), wanted.get(key, SETTING_DEFAULTS.get(key))))
+                               % (key, setting(have, key), setting(wanted, key)))
 
 
 def finished_sample(root, identifier):

@@ -306,5 +306,5 @@ def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg, 
 def _data_settings(root):
     settings = dataset.read_json(os.path.join(root, dataset.CONFIG_FILE))
     objects = dataset.read_json(os.path.join(root, dataset.MANIFEST_FILE))["n"]
-    return {"path": root, "objects": objects, **{k: settings.get(k) for k in dataset.SETTINGS}}
+    return {"path": root, "objects": objects, **{k: dataset.setting(settings, k) for k in dataset.SETTINGS}}
 
