@@ -1,5 +1,9 @@
 """Running `img2cad` subcommands in-process from tests (imported by the test files; not a test)."""
 
+import os
+
+import numpy as np
+
 from img2cad import cli
 
 
@@ -14,3 +18,15 @@ def generate_dataset(root, category, n, seed=0, views=1, size=64):
     assert run_cli(["data", "generate", "--category", category, "-n", str(n), "--out", root, "--seed", str(seed),
                     "--views", str(views), "--size", str(size)]) == 0
     return root
+
+
+def assert_same_data(root_a, root_b, files_a, files_b):
+    """Two datasets' files ({path relative to its root: bytes}) agree: the same paths, the same
+    programs, texts and JSON, the same arrays (renders may differ in the last bit between processes)."""
+    assert sorted(files_a) == sorted(files_b)
+    for name in files_a:
+        if name.endswith((".json", ".txt")):
+            assert files_a[name] == files_b[name], name
+        elif name.endswith(".npz"):
+            with np.load(os.path.join(root_a, name)) as x, np.load(os.path.join(root_b, name)) as y:
+                assert all(np.array_equal(x[k], y[k]) for k in x.files), name

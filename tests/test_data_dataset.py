@@ -4,9 +4,9 @@ resuming, determinism across runs and worker counts, refusals, and the Record re
 import json
 import os
 
-import numpy as np
 import pytest
 
+from cli_runner import assert_same_data
 from freecad_img2cad import program
 from img2cad import cli
 from img2cad.data import dataset, sample
@@ -154,11 +154,4 @@ def test_workers_give_the_same_dataset_as_one_process(tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     assert run("--category", "table", "-n", "3", "--out", str(one), "--views", "0", "--seed", "11") == 0
     assert run("--category", "table", "-n", "3", "--out", str(two), "--views", "0", "--seed", "11", "--workers", "2") == 0
-    a, b = snapshot(one), snapshot(two)
-    assert sorted(a) == sorted(b)
-    for name in a:
-        if name.endswith((".json", ".txt")):
-            assert a[name] == b[name], name
-        elif name.endswith(".npz"):
-            with np.load(one / name) as x, np.load(two / name) as y:
-                assert all(np.array_equal(x[k], y[k]) for k in x.files), name
+    assert_same_data(str(one), str(two), snapshot(one), snapshot(two))

@@ -17,7 +17,7 @@ import time
 import numpy as np
 import pytest
 
-from cli_runner import run_cli
+from cli_runner import assert_same_data, run_cli
 from freecad_img2cad import program
 from img2cad.data import commands, dataset, photo, sample
 
@@ -40,16 +40,8 @@ def files(root):
 
 
 def assert_same_samples(a, b):
-    """The same sample folders, the same programs, texts and JSON, the same arrays (renders may differ
-    in the last bit between processes, as in test_data_dataset)."""
-    fa, fb = files(a), files(b)
-    assert sorted(fa) == sorted(fb)
-    for name in fa:
-        if name.endswith((".json", ".txt")):
-            assert fa[name] == fb[name], name
-        elif name.endswith(".npz"):
-            with np.load(os.path.join(a, name)) as x, np.load(os.path.join(b, name)) as y:
-                assert all(np.array_equal(x[k], y[k]) for k in x.files), name
+    """The same sample folders with the same contents (cli_runner.assert_same_data)."""
+    assert_same_data(a, b, files(a), files(b))
 
 
 def manifest(root):
