@@ -30,10 +30,6 @@ WEIGHTS = (0.5, 1.0, 2.0, 4.0)
 ORACLE_OF = 8
 
 
-def standardised(v):
-    return (v - v.mean()) / max(float(v.std()), 1e-9)
-
-
 def rankings(lib, encoder, record):
     """{rule: program index order} for one object's frontal view, pre-processed as a user's photo."""
     prepared = preprocess.prepare(record.image(0))
@@ -42,13 +38,12 @@ def rankings(lib, encoder, record):
     if overlap is not None:
         out["silhouette"] = np.argsort(-overlap, kind="stable")
         for w in WEIGHTS:
-            out["embedding + %.1f x silhouette" % w] = np.argsort(-(standardised(similarity) + w * standardised(overlap)),
-                                                                 kind="stable")
+            out["embedding + %.1f x silhouette" % w] = np.argsort(-library.fused(similarity, overlap, w), kind="stable")
     return out
 
 
 def table(lib, encoder, records):
-    """{rule: mean CD of its first program}, with the fused ranking's oracle of ORACLE_OF."""
+    """{rule: mean CD of its first program}, with the oracle of the shipped ranking's first ORACLE_OF."""
     picked = {}
     for r in records:
         ref, cds = scoring.reference(r), {}
@@ -62,9 +57,9 @@ def table(lib, encoder, records):
         orders = rankings(lib, encoder, r)
         for rule, order in orders.items():
             picked.setdefault(rule, []).append(cd(order[0]))
-        fused = orders.get("embedding + %.1f x silhouette" % library.SHAPE_WEIGHT, orders["embedding"])
-        picked.setdefault("oracle of the fused first %d" % ORACLE_OF, []).append(
-            min(cd(i) for i in fused[:ORACLE_OF]))
+        shipped = orders.get("embedding + %.1f x silhouette" % library.SHAPE_WEIGHT, orders["embedding"])
+        picked.setdefault("oracle of the first %d (weight %.1f)" % (ORACLE_OF, library.SHAPE_WEIGHT), []).append(
+            min(cd(i) for i in shipped[:ORACLE_OF]))
     return {rule: float(np.nanmean(v)) for rule, v in picked.items()}
 
 

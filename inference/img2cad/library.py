@@ -6,8 +6,9 @@ One `.npz` per category in weights/: the embeddings of the frontal views framed 
 pre-processing frames a photo (float16, L2-normalised, projected onto
 the library's first PCA_DIMS principal axes of the frozen encoder's pooled features, the
 projection stored with them), each program's silhouette bank (fit.bank: a ring of views,
-bit-packed, xz-compressed: a third smaller than the npz's deflate), every program as zlib-compressed JSON, the object ids and styles, and the
-encoder's weights id (a library built with other features is refused).
+bit-packed, xz-compressed: a third smaller than the npz's deflate), every program as
+zlib-compressed JSON, the object ids and styles, and the encoder's weights id (a library
+built with other features is refused).
 
 A photo's neighbours are ranked by the embedding's cosine similarity and, when the photo's
 object mask is known, by how well the best view of each silhouette bank matches it: both
@@ -89,11 +90,11 @@ class Library:
         overlap = bank.ious(self.silhouettes, mask)
         return similarity, overlap.max(axis=1), overlap.argmax(axis=1)
 
-    def nearest(self, vector, k=1, mask=None, shape_weight=SHAPE_WEIGHT):
+    def nearest(self, vector, k=1, mask=None):
         """The k nearest Neighbours of an image embedding, nearest first; with the photo's
         object `mask`, its silhouette counts too (see the module's docstring)."""
         similarity, overlap, views = self.scores(vector, mask)
-        score = similarity if overlap is None else _standardised(similarity) + shape_weight * _standardised(overlap)
+        score = similarity if overlap is None else fused(similarity, overlap)
         order = np.argsort(-score, kind="stable")[:k]
         return [Neighbour(self.program(i), self.ids[i], float(similarity[i]),
                           None if views is None else tuple(float(v) for v in bank.VIEWS[views[i]])) for i in order]
@@ -138,6 +139,11 @@ def load(path):
         if isinstance(e, LibraryError):
             raise
         raise LibraryError(path, "unreadable library (%s)" % e) from None
+
+
+def fused(similarity, overlap, shape_weight=SHAPE_WEIGHT):
+    """The ranking score of embedding similarity and silhouette IoU, each standardised over the library."""
+    return _standardised(similarity) + shape_weight * _standardised(overlap)
 
 
 def _standardised(values):

@@ -7,11 +7,11 @@ Candidates come from every source, each recorded in its program's `metadata.cand
   silhouette (library.py), as they are;
 - "library-structure": stage 2's sample for the structures of the nearest few of those.
 Stage 2's samples have their contacts repaired (fit.contacts); the library's programs are
-the generator's own and touch already (repair changed none of 152 sampled). The prior order is the nearest
-library program, stage 2's samples, then the other library programs. With `fit` on, each is
-drawn against the photo's object mask from its best camera (the screen) and the order is
-revised by mask IoU (`rank`); fit full also fits the best one's camera and attributes
-(fit.fitting). `metadata.fit` records the IoU, the camera and what was done; with `fit` off,
+the generator's own and touch already (repair changed none of 152 sampled). The prior order
+is the nearest library program, stage 2's samples, then the other library programs. With
+`fit` on, each is drawn against the photo's object mask from its best camera (the screen)
+and the order is revised by mask IoU (`rank`); fit full also fits the best one's camera and
+attributes (fit.fitting). `metadata.fit` records the IoU, the camera and what was done; with `fit` off,
 or without a mask, the prior order stands and `metadata.fit.status` says why.
 """
 
