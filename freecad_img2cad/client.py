@@ -187,8 +187,9 @@ class Client:
         Raises ServerError for an error reply, ConnectionFailed when the connection breaks."""
         with self._lock:
             request_id = next(self._ids)
-            message = {"jsonrpc": "2.0", "id": request_id, "method": method, "params": params or {},
-                       "token": self._token}
+            # the token first: a new connection's first 64 KiB must show it (a large photo follows)
+            message = {"token": self._token, "jsonrpc": "2.0", "id": request_id, "method": method,
+                       "params": params or {}}
             try:
                 self._sock.settimeout(timeout)
                 self._sock.sendall(json.dumps(message).encode("utf-8") + b"\n")

@@ -147,12 +147,14 @@ def test_missing_or_wrong_token_is_refused(running):
 
 
 def test_oversized_message_closes_only_that_connection(kernel, gate):
-    server, address = start(kernel, gate, max_request=4096)
+    server, address = start(kernel, gate, limits=service.Limits(request_bytes=4096))
     try:
         host, port = address.split(":")
         with socket.create_connection((host, int(port)), timeout=10) as sock:
-            sock.sendall(b'{"jsonrpc": "2.0", "id": 1, "method": "health", "token": "' + b"x" * 10000)
+            sock.sendall(request("health") + b"\n")  # authenticated: the full limit applies
+            sock.sendall(b'{"jsonrpc": "2.0", "id": 2, "method": "health", "token": "' + b"x" * 10000)
             reader = sock.makefile("rb")
+            assert json.loads(reader.readline())["result"]["status"] == "ok"
             reply = json.loads(reader.readline())
             assert reply["error"]["code"] == protocol.INVALID_REQUEST
             assert "larger than 4096 bytes" in reply["error"]["message"]
@@ -298,7 +300,7 @@ def test_remote_peers_are_refused_and_the_token_file_is_private(tmp_path, runnin
 
 
 def test_connections_beyond_the_limit_are_told_busy(kernel, gate):
-    server, address = start(kernel, gate, max_connections=2)
+    server, address = start(kernel, gate, limits=service.Limits(connections=2))
     try:
         held = [client.Client(address, TOKEN) for _ in range(2)]
         for c in held:

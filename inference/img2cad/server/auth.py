@@ -5,6 +5,7 @@ import hmac
 import ipaddress
 import json
 import os
+import re
 import secrets
 
 from freecad_img2cad import client, files
@@ -31,6 +32,18 @@ def token_matches(expected, given):
     return isinstance(given, str) and hmac.compare_digest(expected.encode("utf-8"), given.encode("utf-8", "replace"))
 
 
+# A "token" member in the start of a line, found without parsing it: a complete JSON string
+# without escapes (tokens are hex), so an unfinished line can be checked for the token.
+TOKEN_MEMBER = re.compile(rb'"token"\s*:\s*"([^"\\]{1,256})"')
+
+
+def proves_token(expected, start):
+    """True when the bytes `start` (the beginning of a request line) carry the right token.
+    Knowing the token is what counts, so a match anywhere in them proves it."""
+    return any(token_matches(expected, found.decode("utf-8", "replace"))
+               for found in TOKEN_MEMBER.findall(start))
+
+
 def is_loopback(host):
     try:
         return ipaddress.ip_address(host.split("%", 1)[0]).is_loopback
@@ -43,6 +56,15 @@ def check_bind_host(host, allow_remote):
     if not is_loopback(host) and not allow_remote:
         raise ValueError("--host %s is not a loopback address; the server would be reachable from other "
                          "machines. Pass --allow-remote to do that on purpose." % host)
+
+
+def remote_warning(host):
+    """What to tell the user who binds a non-loopback address, or None for a loopback one."""
+    if is_loopback(host):
+        return None
+    return ("warning: listening on %s: any machine that can reach this port can connect, and the token and "
+            "every request and reply cross the network unencrypted; use this only on a trusted network, or keep "
+            "the server on 127.0.0.1 and reach it through an SSH tunnel" % host)
 
 
 def write_server_file(address, token_file):

@@ -2,7 +2,9 @@
 this for every command, and the work (numpy, opencv, the models) is imported only when one
 of these three runs."""
 
+import argparse
 import functools
+import math
 
 from freecad_img2cad import program
 
@@ -23,11 +25,15 @@ def add_parsers(sub):
     """The three subcommands, registered on the top-level parser by img2cad.cli."""
     s = sub.add_parser("serve", help="the inference server on a loopback socket (JSON-RPC lines)")
     s.add_argument("--host", default="127.0.0.1")
-    s.add_argument("--port", type=int, default=0, help="TCP port (default 0: any free port)")
-    s.add_argument("--unix", metavar="PATH", help="listen on this Unix socket instead of TCP")
-    s.add_argument("--allow-remote", action="store_true", help="accept peers that are not on this machine")
-    s.add_argument("--queue", type=int, default=service.DEFAULT_QUEUE, help="requests that may wait (default %(default)s)")
-    s.add_argument("--time-limit", type=float, default=service.DEFAULT_TIME_LIMIT, help="seconds per request")
+    s.add_argument("--port", type=port_number, default=0, help="TCP port (default 0: any free port)")
+    s.add_argument("--unix", metavar="PATH", help="listen on this Unix socket instead of TCP (an existing socket "
+                                                  "nobody listens on is replaced, anything else is refused)")
+    s.add_argument("--allow-remote", action="store_true",
+                   help="accept peers that are not on this machine (the token and the data travel unencrypted)")
+    s.add_argument("--queue", type=positive_int, default=service.DEFAULT_QUEUE,
+                   help="requests that may wait (default %(default)s)")
+    s.add_argument("--time-limit", type=positive_seconds, default=service.DEFAULT_TIME_LIMIT,
+                   help="seconds per request (default %(default)g)")
     s.add_argument("--structure-model", metavar="PATH", help="stage-1 weights (default: the shipped ones)")
     s.add_argument("--assembler-model", metavar="PATH", help="stage-2 weights (default: the shipped ones)")
     s.add_argument("--lazy", action="store_true", help="load the models on the first request, not at start")
@@ -58,6 +64,37 @@ def add_parsers(sub):
             p.add_argument("--timeout", type=float, default=300.0, help="seconds for the FreeCADCmd run")
         p.set_defaults(run=run)
 
+
+
+def port_number(text):
+    """A TCP port for argparse: 0 (any free one) to 65535."""
+    value = _parsed(int, text, "an integer")
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError("%s is not a TCP port (0 to 65535; 0: any free port)" % text)
+    return value
+
+
+def positive_int(text):
+    """A count of at least 1 for argparse (--queue 0 would make the queue unbounded)."""
+    value = _parsed(int, text, "an integer")
+    if value < 1:
+        raise argparse.ArgumentTypeError("must be at least 1, got %s" % text)
+    return value
+
+
+def positive_seconds(text):
+    """A finite number of seconds above 0 (nan and inf are refused: they would disable or break the limit)."""
+    value = _parsed(float, text, "a number of seconds")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError("must be a finite number of seconds above 0, got %s" % text)
+    return value
+
+
+def _parsed(kind, text, expected):
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError("expected %s, got %r" % (expected, text)) from None
 
 
 def _run(name, args):

@@ -1,5 +1,5 @@
 """JSON-RPC 2.0 over newline-delimited UTF-8 lines: parsing and checking requests, encoding
-replies, and reading lines from a socket with a size limit.
+replies, and reading lines from a socket with a size limit and timeouts.
 
 Nothing received is ever executed or unpickled: a request is JSON, checked member by member.
 """
@@ -7,9 +7,14 @@ Nothing received is ever executed or unpickled: a request is JSON, checked membe
 import json
 import math
 import select
+import time
 from dataclasses import dataclass
 
 MAX_REQUEST_BYTES = 64 * 1024 * 1024  # a base64 photo of a few tens of MB still fits
+# Until a connection has shown the token, a line may be this long; a longer first request must
+# carry "token" within these bytes (the client writes it first). Keeps token-less lines cheap.
+MAX_UNAUTHENTICATED_BYTES = 64 * 1024
+MAX_NESTING = 64  # arrays and objects inside one another; a program needs about a dozen
 
 PARSE_ERROR = -32700
 INVALID_REQUEST = -32600
@@ -30,7 +35,8 @@ class RpcError(Exception):
 
 
 class MessageTooLarge(Exception):
-    """A line went past the size limit; the connection cannot be resynchronised."""
+    """A line went past the size limit. Its start stays buffered: the reader may go on with a
+    larger limit, else the connection cannot be resynchronised."""
 
 
 @dataclass(frozen=True)
@@ -44,10 +50,7 @@ class Request:
 def parse_request(line):
     """Request from one line (bytes, without the newline). Raises RpcError; its `data` member
     carries the request id when the line got that far."""
-    try:
-        message = json.loads(line.decode("utf-8"), parse_constant=_reject_constant)
-    except (UnicodeDecodeError, ValueError) as e:
-        raise RpcError(PARSE_ERROR, "not a JSON line: %s" % e) from None
+    message = _load(line)
     if not isinstance(message, dict):
         raise RpcError(INVALID_REQUEST, "a request must be a JSON object")
     request_id = message.get("id")
@@ -64,6 +67,35 @@ def parse_request(line):
     if not isinstance(params, dict):
         raise bad('"params" must be an object (named parameters)')
     return Request(request_id, message["method"], params, message.get("token"))
+
+
+def _load(line):
+    """The JSON value of `line`; RpcError(PARSE_ERROR) for anything else, nesting too deep included
+    (the parser's RecursionError would otherwise kill the thread, and deep values break later code)."""
+    too_deep = RpcError(PARSE_ERROR, "not a JSON line: nested more than %d levels deep" % MAX_NESTING)
+    try:
+        value = json.loads(line.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as e:
+        raise RpcError(PARSE_ERROR, "not a JSON line: %s" % e) from None
+    except RecursionError:
+        raise too_deep from None
+    if _nested_deeper(value, MAX_NESTING):
+        raise too_deep
+    return value
+
+
+def _nested_deeper(value, limit):
+    """True when arrays and objects in `value` nest more than `limit` levels (walked without recursion)."""
+    stack = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        children = item.values() if isinstance(item, dict) else item if isinstance(item, list) else ()
+        for child in children:
+            if isinstance(child, (dict, list)):
+                if depth >= limit:
+                    return True
+                stack.append((child, depth + 1))
+    return False
 
 
 def _reject_constant(name):
@@ -90,23 +122,28 @@ def _line(message):
 
 
 class LineReader:
-    """Lines from a socket, never buffering more than `limit` bytes of one line."""
+    """Lines from a socket, never buffering more than `limit` bytes of one line.
 
-    def __init__(self, sock, limit=MAX_REQUEST_BYTES):
-        self.sock, self.limit = sock, limit
+    A read waits at most `idle_timeout` s for each chunk and never past `deadline` (a
+    time.monotonic() value); either may be None (no limit). Both, and `limit`, may change
+    between reads: the server widens them once a connection has shown the token."""
+
+    def __init__(self, sock, limit=MAX_REQUEST_BYTES, idle_timeout=None, deadline=None):
+        self.sock, self.limit, self.idle_timeout, self.deadline = sock, limit, idle_timeout, deadline
         self._buffer = bytearray()
         self._eof = False
 
     def pending(self, timeout):
         """True when a line (or the end of the stream) can be read without waiting longer than `timeout`."""
-        if b"\n" in self._buffer or self._eof:
-            return True
-        readable, _, _ = select.select([self.sock], [], [], timeout)
-        return bool(readable)
+        return b"\n" in self._buffer or self._eof or _readable(self.sock, timeout)
+
+    def buffered(self):
+        """The bytes read but not yet returned: the start of the line being read."""
+        return bytes(self._buffer)
 
     def read_line(self):
         """The next line without its newline, or None at the end of the stream.
-        Raises MessageTooLarge past the limit."""
+        Raises MessageTooLarge past the limit, TimeoutError when a wait runs out."""
         while True:
             end = self._buffer.find(b"\n")
             if end >= 0:
@@ -117,10 +154,26 @@ class LineReader:
                 raise MessageTooLarge("message larger than %d bytes" % self.limit)
             if self._eof:
                 return None  # a last line without a newline is an incomplete message
-            chunk = self.sock.recv(min(1 << 20, self.limit + 1 - len(self._buffer)) or 1)
+            self._wait_for_data()
+            chunk = self.sock.recv(min(1 << 20, self.limit + 1 - len(self._buffer)))
             if not chunk:
                 self._eof = True
             self._buffer += chunk
+
+    def _wait_for_data(self):
+        timeout = self.idle_timeout
+        if self.deadline is not None:
+            left = max(0.0, self.deadline - time.monotonic())
+            timeout = left if timeout is None else min(timeout, left)
+        if timeout is not None and not _readable(self.sock, timeout):
+            raise TimeoutError("no data for %g s" % timeout)
+
+
+def _readable(sock, timeout):
+    """True when `sock` has data, an end of stream or an error within `timeout` s (poll: no fd limit)."""
+    poller = select.poll()
+    poller.register(sock, select.POLLIN)
+    return bool(poller.poll(math.ceil(timeout * 1000)))
 
 
 # ----------------------------------------------------------------------------- parameters
