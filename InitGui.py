@@ -2,10 +2,13 @@
 # FreeCADGui already in the namespace, and names defined at the top of this file are not
 # visible inside the class, so the class body and every method import what they need.
 
-from freecad_img2cad import resources as img2cad_resources
+from freecad_img2cad import importer as img2cad_importer, resources as img2cad_resources
 
 # At start-up, not on activation: the preference page's preferences-img2cad.svg lives here too.
 FreeCADGui.addIconPath(img2cad_resources.ICON_DIR)
+# Every Init.py has run by now: if this add-on's ran before FEM's (a system-wide install),
+# *.json is FEM's still, so claim it here (see importer.py).
+img2cad_importer.claim_json_suffix()
 
 
 class Img2CADWorkbench(Workbench):

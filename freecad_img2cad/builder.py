@@ -8,12 +8,16 @@ extrusion becomes a sketch whose placement is one expression of the sheet's
 origin and yaw/pitch/roll cells, and a Pad (new/join) or Pocket (cut) whose
 lengths are cell expressions. FreeCAD 0.20 allows one solid per Body, so a join
 that does not touch the part's body so far starts another body, and a cut goes
-into every body of its part that it intersects.
+into every body of its part that it intersects. A part that a cut splits into
+pieces (a slot through a table top) cannot be a Body at all in 0.20: it is built
+from Part workbench features instead (sketch -> Part::Extrusion -> Part::Fuse /
+Part::Cut), bound to the same cells, and its App::Part says so in Label2.
 """
 
 import json
 import math
 import os
+import re
 from dataclasses import dataclass
 
 import FreeCAD as App
@@ -25,6 +29,8 @@ from . import files, palette, parameters, planar, program, provenance
 MIN_OVERLAP = 1e-6  # mm^3: solids sharing less volume do not overlap
 VOLUME_RTOL = 1e-5  # a checked union may differ this much (relative) from |a| + |b| - |a & b|
 FUZZY = 1e-6  # fuzzy-boolean tolerance, relative to the operands' size, for the last retry
+PART_FEATURES_NOTE = ("built from Part workbench features: the cut %s splits it into pieces, "
+                      "which one PartDesign Body cannot hold in FreeCAD 0.20")
 
 
 class BuildError(Exception):
@@ -32,14 +38,53 @@ class BuildError(Exception):
 
 
 @dataclass
+class PartObjects:
+    """What the model holds of one program part; deleted objects are None or left out."""
+
+    index: int  # in the program
+    name: str  # leg_1
+    container: object  # App::Part, or None when deleted
+    sheet: object  # Spreadsheet::Sheet, or None when deleted
+    bodies: list  # its PartDesign bodies (or its Part workbench result) that still have a shape
+    features: dict  # name of every generated sketch and feature that is left -> its extrusion index
+
+    @property
+    def present(self):
+        """A part is in the model as long as something of its geometry is."""
+        return bool(self.bodies)
+
+
+@dataclass
 class Model:
     root: object  # App::DocumentObjectGroup
-    bodies: list  # every PartDesign::Body, in program order
-    part_containers: list  # App::Part per program part, in program order
-    sheets: dict  # part name -> Spreadsheet::Sheet
     model_sheet: object  # Spreadsheet::Sheet with the global `scale`
     provenance: object  # App::FeaturePython record (see provenance.py)
-    part_bodies: dict  # part name -> list of its bodies
+    parts: tuple  # PartObjects per program part, in program order
+
+    @property
+    def present(self):
+        return [p for p in self.parts if p.present]
+
+    @property
+    def missing(self):
+        """Names of the parts the user deleted."""
+        return [p.name for p in self.parts if not p.present]
+
+    @property
+    def bodies(self):
+        return [b for p in self.present for b in p.bodies]
+
+    @property
+    def part_containers(self):
+        return [p.container for p in self.present if p.container is not None]
+
+    @property
+    def sheets(self):
+        return {p.name: p.sheet for p in self.present if p.sheet is not None}
+
+    @property
+    def part_bodies(self):
+        return {p.name: list(p.bodies) for p in self.present}
 
 
 def build(doc, prog, progress=None):
@@ -64,41 +109,129 @@ def build(doc, prog, progress=None):
 
 
 def find_model(doc, name=None):
-    """The model a previous `build` put into `doc` (e.g. after reopening its FCStd).
+    """The model a previous `build` put into `doc` (e.g. after reopening its FCStd), with
+    whatever of it the user has deleted left out (see Model.missing).
 
-    `name` picks one root group (``Img2CAD_chair``) when the document holds several.
-    """
-    records = [o for o in doc.Objects if provenance.is_provenance(o)]
+    `name` picks one model by its root group's name or label (``Img2CAD_chair``) when the
+    document holds several."""
+    found = provenance.records(doc)
     if name is not None:
-        records = [o for o in records if name in (o.Root, o.Name)]
-    if not records:
-        raise LookupError("document %s holds no Img2CAD model%s" % (doc.Name, " named %r" % name if name else ""))
-    if len(records) > 1:
-        raise LookupError("document %s holds several Img2CAD models (%s): name one"
-                          % (doc.Name, ", ".join(o.Root for o in records)))
-    record = records[0]
-    root = doc.getObject(record.Root)
+        found = [r for r in found if name in (r.Root, r.Name, root_label(r))]
+    if not found:
+        raise LookupError("document %s holds no Img2CAD model%s" % (doc.Label, " named %r" % name if name else ""))
+    if len(found) > 1:
+        raise LookupError("document %s holds several Img2CAD models (%s): select one of them"
+                          % (doc.Label, ", ".join(root_label(r) for r in found)))
+    return model_of(found[0])
+
+
+def model_of(record):
+    """The Model a provenance record describes."""
+    doc = record.Document
+    if record.ModelSheet is None:
+        raise LookupError("document %s: the model sheet of %s was deleted; undo that, or import the program again"
+                          % (doc.Label, root_label(record)))
+    return Model(doc.getObject(record.Root), record.ModelSheet, record, tuple(_part_objects(record)))
+
+
+def model_containing(obj):
+    """The record of the model `obj` belongs to (anything in its tree, or its record), or None."""
+    chain = {o.Name for o in _ancestors(obj)}
+    for record in provenance.records(obj.Document):
+        members = [record, record.ModelSheet] + list(record.Sheets) + list(record.Containers) + list(record.Bodies)
+        if record.Root in chain or any(m is not None and m.Name in chain for m in members):
+            return record
+    return None
+
+
+def _ancestors(obj):
+    """`obj` and the groups, App::Parts and Bodies it sits in, innermost first."""
+    out = []
+    while obj is not None and all(o.Name != obj.Name for o in out):
+        out.append(obj)
+        obj = obj.getParentGeoFeatureGroup() or obj.getParentGroup()
+    return out
+
+
+def root_label(record):
+    """The label of a model's root group, as the tree shows it."""
+    root = record.Document.getObject(record.Root)
+    return root.Label if root is not None else record.Root
+
+
+def _part_objects(record):
+    """PartObjects per program part, from the record's names (its links drop deleted objects)."""
+    doc = record.Document
     names = [p["label"] + "_%d" % p["instance"] for p in json.loads(record.Program)["parts"]]
-    if root is None or record.ModelSheet is None or len(record.Sheets) != len(names) \
-            or len(record.Containers) != len(names) or len(record.Bodies) != len(record.BodyParts):
-        raise LookupError("document %s: the Img2CAD model %s is incomplete (objects were deleted)"
-                          % (doc.Name, record.Root))
-    part_bodies = {n: [] for n in names}
+    layout = provenance.bindings(record).get("parts") or _old_layout(record, names)
+    alive = {o.Name for o in list(record.Containers) + list(record.Sheets) + list(record.Bodies)
+             + list(record.Generated)}
+
+    def live(object_name):
+        return doc.getObject(object_name) if object_name in alive else None
+
+    out = []
+    for i, (name, entry) in enumerate(zip(names, layout)):
+        bodies = [b for b in (live(n) for n in entry["bodies"]) if b is not None and not b.Shape.isNull()]
+        features = {n: j for n, j in entry["features"] if n in alive}
+        out.append(PartObjects(i, name, live(entry["container"]), live(entry["sheet"]), bodies, features))
+    return out
+
+
+_FEATURE_NAME = re.compile(r"_e(\d+)(?:_b\d+)?_(?:sketch|pad|pocket)\d*$")
+
+
+def _old_layout(record, names):
+    """The layout of a version 1 record (no object names stored): from its aligned link lists,
+    which only line up while nothing was deleted."""
+    if len(record.Sheets) != len(names) or len(record.Containers) != len(names) \
+            or len(record.Bodies) != len(record.BodyParts):
+        raise LookupError("document %s: parts of the Img2CAD model %s were deleted, and this model was saved by an "
+                          "older Img2CAD that cannot tell which; undo the deletion, or import its program again"
+                          % (record.Document.Label, root_label(record)))
+    layout = [{"container": c.Name, "sheet": s.Name, "bodies": [], "features": []}
+              for c, s in zip(record.Containers, record.Sheets)]
     for body, index in zip(record.Bodies, record.BodyParts):
-        part_bodies[names[index]].append(body)
-    return Model(root, list(record.Bodies), list(record.Containers), dict(zip(names, record.Sheets)),
-                 record.ModelSheet, record, part_bodies)
+        layout[index]["bodies"].append(body.Name)
+        layout[index]["features"] += [[o.Name, int(_FEATURE_NAME.search(o.Name).group(1))]
+                                      for o in body.Group if _FEATURE_NAME.search(o.Name)]
+    return layout
+
+
+def placed_shape(body):
+    """A body's shape where the view shows it: moved by its own and every parent's placement."""
+    shape = body.Shape.copy()
+    shape.Placement = body.getGlobalPlacement()
+    return shape
 
 
 def export_step(model, path):
-    """Write the model's bodies to a STEP file, atomically. (Exporting the App::Part
-    containers would also visit their spreadsheets and warn "has null shape".)"""
+    """Write the model's bodies where the view shows them (moved Bodies and App::Parts
+    included) to a STEP file with one product per body, atomically. The shapes go through a
+    hidden scratch document: exporting the App::Part containers would also visit their
+    spreadsheets and warn "has null shape"."""
     import Import
 
-    with files.atomic_path(path) as tmp:
-        Import.export(list(model.bodies), tmp)
-        if os.path.getsize(tmp) == 0:
-            raise BuildError("%s: STEP export wrote nothing" % path)
+    bodies = model.bodies
+    if not bodies:
+        raise BuildError("%s: the model has no parts left to export" % path)
+    active = App.ActiveDocument
+    scratch = App.newDocument("Img2CADExport", hidden=True)
+    try:
+        shapes = []
+        for body in bodies:
+            feature = scratch.addObject("Part::Feature", body.Name)
+            feature.Label = body.Label
+            feature.Shape = placed_shape(body)
+            shapes.append(feature)
+        with files.atomic_path(path) as tmp:
+            Import.export(shapes, tmp)
+            if os.path.getsize(tmp) == 0:
+                raise BuildError("%s: STEP export wrote nothing" % path)
+    finally:
+        App.closeDocument(scratch.Name)
+        if active is not None:
+            App.setActiveDocument(active.Name)
 
 
 def fused_shape(model):
@@ -108,8 +241,7 @@ def fused_shape(model):
     that cannot meet are put side by side in a compound, saving the booleans."""
     clusters = []  # [fused shape, bound box]
     for body in model.bodies:
-        shape = body.Shape.copy()
-        shape.Placement = body.getGlobalPlacement()
+        shape = placed_shape(body)
         near = [c for c in clusters if c[1].intersect(shape.BoundBox)]
         for cluster in near:
             try:
@@ -150,13 +282,61 @@ def _joined(a, b, keep=True):
     return fused if len(fused.Solids) == 1 else None
 
 
+class _Splits(Exception):
+    """A cut leaves a body in several pieces (or none): the part needs Part workbench features."""
+
+    def __init__(self, extrusion):
+        Exception.__init__(self, extrusion)
+        self.extrusion = extrusion
+
+
+def body_groups(part):
+    """Which bodies each extrusion of `part` goes into: [[body number, ...] per extrusion].
+
+    Tracks each body's solid (what PartDesign will compute), except joins after the last
+    cut, whose union nobody needs. Raises _Splits when a cut would leave a body in pieces
+    or empty, and Part.OCCError when a solid cannot be made."""
+    last_cut = max([j for j, e in enumerate(part.extrusions) if e.operation == "cut"], default=-1)
+    solids, out = [], []
+    for j, ext in enumerate(part.extrusions):
+        prism = extrusion_prism(ext)
+        if ext.operation == "cut":
+            targets = [k for k, s in enumerate(solids) if _overlap(s, prism) > MIN_OVERLAP] or [0]
+            for k in targets:
+                solids[k] = solids[k].cut(prism)
+                if len(solids[k].Solids) != 1:
+                    raise _Splits(j)
+            out.append(targets)
+            continue
+        for k, solid in enumerate(solids):
+            joined = _joined(solid, prism, keep=j < last_cut)
+            if joined is not None:
+                solids[k] = joined
+                out.append([k])
+                break
+        else:
+            solids.append(prism)
+            out.append([len(solids) - 1])
+    return out
+
+
+def _solid_of(part):
+    """The part's solid by plain booleans in program order (what Part workbench features make)."""
+    shape = None
+    for ext in part.extrusions:
+        prism = extrusion_prism(ext)
+        shape = prism if shape is None else shape.cut(prism) if ext.operation == "cut" else shape.fuse(prism)
+    return shape
+
+
 # ----------------------------------------------------------------------------- building
 
 
 class _Builder:
     def __init__(self, doc, prog, progress):
         self.doc, self.prog, self.progress = doc, prog, progress
-        self.checks = []  # (object, "parts[i] (name).extrusions[j]", "Sketch"/"Pad"/"Pocket") in build order
+        self.checks = []  # (object, "parts[i] (name).extrusions[j]", kind) in build order
+        self.layout = []  # per part: {"container", "sheet", "bodies", "features"} (object names)
         self.bodies, self.body_parts = [], []
 
     def run(self):
@@ -167,6 +347,8 @@ class _Builder:
         self.containers = [self._add("App::Part", p.name, self.root) for p in prog.parts]
         sheets = [self._add("Spreadsheet::Sheet", parameters.sheet_name(p.name), c)
                   for p, c in zip(prog.parts, self.containers)]
+        self.layout = [{"container": c.Name, "sheet": s.Name, "bodies": [], "features": []}
+                       for c, s in zip(self.containers, sheets)]
         try:
             self.plan = parameters.plan(prog, {p.name: s.Name for p, s in zip(prog.parts, sheets)},
                                         self.model_sheet.Name)
@@ -184,11 +366,7 @@ class _Builder:
         self._check(sheets)
         self._style()
         self.progress(1.0, "done")
-        part_bodies = {p.name: [] for p in prog.parts}
-        for body, i in zip(self.bodies, self.body_parts):
-            part_bodies[prog.parts[i].name].append(body)
-        return Model(self.root, list(self.bodies), list(self.containers),
-                     {p.name: s for p, s in zip(prog.parts, sheets)}, self.model_sheet, record, part_bodies)
+        return model_of(record)
 
     def _add(self, kind, name, parent=None):
         obj = self.doc.addObject(kind, name)
@@ -197,47 +375,44 @@ class _Builder:
             parent.addObject(obj)
         return obj
 
-    def _part(self, i, part):
-        """Sketch + Pad/Pocket per extrusion, grouped into bodies that each stay one solid.
+    def _where(self, i, j):
+        return "parts[%d] (%s).extrusions[%d]" % (i, self.prog.parts[i].name, j)
 
-        Each group tracks its body's solid so far (what PartDesign will compute),
-        except after the part's last extrusion, where nothing asks for it. A cut
-        that misses every body still goes into the first, so that editing its
-        cells can bring it onto the part."""
-        groups = []  # [body, its solid so far], in creation order
-        for j, ext in enumerate(part.extrusions):
-            where = "parts[%d] (%s).extrusions[%d]" % (i, part.name, j)
-            last = j == len(part.extrusions) - 1
-            try:
-                prism = extrusion_prism(ext)
-                if ext.operation == "cut":
-                    targets = [g for g in groups if _overlap(g[1], prism) > MIN_OVERLAP] or groups[:1]
-                    for g in targets:
-                        self._feature(i, j, g[0], "Pocket", where)
-                        if not last:
-                            g[1] = g[1].cut(prism)
-                    continue
-                group = None
-                for g in groups:
-                    joined = _joined(g[1], prism, keep=not last)
-                    if joined is not None:
-                        group, g[1] = g, joined
-                        break
-                if group is None:
-                    group = [self._body(i, part, len(groups)), prism]
-                    groups.append(group)
-            except Part.OCCError as e:
-                raise BuildError("%s: cannot build its solid to place it in a body (%s)" % (where, e)) from None
-            self._feature(i, j, group[0], "Pad", where)
+    def _part(self, i, part):
+        """Sketch + Pad/Pocket per extrusion, grouped into bodies that each stay one solid; or,
+        when a cut splits the part, Part workbench features. A cut that misses every body still
+        goes into the first, so that editing its cells can bring it onto the part."""
+        try:
+            groups = body_groups(part)
+        except _Splits as split:
+            self._part_features(i, part, split.extrusion)
+            return
+        except Part.OCCError as e:
+            raise BuildError("parts[%d] (%s): cannot build its solids to place them in bodies (%s)"
+                             % (i, part.name, e)) from None
+        bodies = []
+        for j, (ext, targets) in enumerate(zip(part.extrusions, groups)):
+            for k in targets:
+                if k == len(bodies):
+                    bodies.append(self._body(i, part, k))
+                self._feature(i, j, bodies[k], "Pocket" if ext.operation == "cut" else "Pad")
 
     def _body(self, i, part, k):
         name = "%s_body" % part.name + ("_%d" % k if k else "")
         body = self._add("PartDesign::Body", name, self.containers[i])
-        self.bodies.append(body)
-        self.body_parts.append(i)
+        self._result(i, body)
         return body
 
-    def _feature(self, i, j, body, kind, where):
+    def _result(self, i, obj):
+        self.bodies.append(obj)
+        self.body_parts.append(i)
+        self.layout[i]["bodies"].append(obj.Name)
+
+    def _generated(self, i, j, obj, kind):
+        self.checks.append((obj, self._where(i, j), kind))
+        self.layout[i]["features"].append([obj.Name, j])
+
+    def _feature(self, i, j, body, kind):
         ext = self.prog.parts[i].extrusions[j]
         k = self.bodies.index(body) - self.body_parts.index(i)  # the body's number within its part
         base = "%s_e%d" % (self.prog.parts[i].name, j) + ("_b%d" % k if k else "")
@@ -254,7 +429,41 @@ class _Builder:
         feature.Label = base + suffix
         feature.Profile = sketch
         _set_extent(feature, ext.extent, kind == "Pocket", self.plan, i, self.plan.parts[i].extrusions[j].aliases)
-        self.checks += [(sketch, where, "Sketch"), (feature, where, kind)]
+        self._generated(i, j, sketch, "Sketch")
+        self._generated(i, j, feature, kind)
+
+    def _part_features(self, i, part, split):
+        """The part as sketches, Part::Extrusions and Part::Fuse / Part::Cut in program order,
+        all bound to the part's cells: the cut `split` leaves it in pieces (or removes a body)."""
+        shape = _solid_of(part)
+        if shape is None or not shape.Solids:
+            raise BuildError("%s: the cut removes everything left of the part" % self._where(i, split))
+        container = self.containers[i]
+        container.Label2 = PART_FEATURES_NOTE % ("e%d" % split)
+        App.Console.PrintMessage("Img2CAD: %s is %s.\n" % (part.name, container.Label2))
+        result = None
+        for j, ext in enumerate(part.extrusions):
+            cells = self.plan.parts[i].extrusions[j]
+            base = "%s_e%d" % (part.name, j)
+            sketch = self._add("Sketcher::SketchObject", base + "_sketch", container)
+            sketch.MapMode = "Deactivated"
+            sketch.Placement = App.Placement(App.Vector(*ext.plane.origin), App.Rotation(*ext.plane.rotation))
+            sketch.setExpression("Placement", self.plan.placement(i, j))
+            _draw(sketch, ext.profile, self.plan, i, cells)
+            solid = self._add("Part::Extrusion", base + "_extrusion", container)
+            solid.Base = sketch
+            _set_extrusion(solid, ext.extent, self.plan, i, cells.aliases)
+            self._generated(i, j, sketch, "Sketch")
+            self._generated(i, j, solid, "Extrusion")
+            if result is not None:
+                cut = ext.operation == "cut"
+                kind, suffix = ("Part::Cut", "_cut") if cut else ("Part::Fuse", "_fuse")
+                boolean = self._add(kind, base + suffix, container)
+                boolean.Base, boolean.Tool = result, solid
+                self._generated(i, j, boolean, "Cut" if cut else "Fuse")
+                solid = boolean
+            result = solid
+        self._result(i, result)
 
     def _record(self, sheets):
         record = provenance.create(self.doc)
@@ -262,7 +471,7 @@ class _Builder:
         self.root.addObject(record)
         record.Program = program.dumps(self.prog)
         record.Bindings = json.dumps({"model_sheet": self.model_sheet.Name, "scale": parameters.SCALE_ALIAS,
-                                      "cells": self.plan.bindings()})
+                                      "cells": self.plan.bindings(), "parts": self.layout})
         record.Root = self.root.Name
         record.ModelSheet = self.model_sheet
         record.Sheets = sheets
@@ -283,7 +492,8 @@ class _Builder:
                 raise BuildError("%s: Sketch %s is not fully constrained" % (where, obj.Name))
         for body, i in zip(self.bodies, self.body_parts):
             shape = body.Shape
-            if shape.isNull() or not shape.isValid() or len(shape.Solids) != 1:
+            pieces = len(shape.Solids) if not shape.isNull() else 0
+            if not shape.isValid() or pieces < 1 or (pieces > 1 and body.TypeId == "PartDesign::Body"):
                 raise BuildError("parts[%d] (%s): body %s is not one valid solid"
                                  % (i, self.prog.parts[i].name, body.Name))
 
@@ -291,14 +501,17 @@ class _Builder:
         """Colours by label and only each body's result visible (GUI only: headless objects have no view)."""
         for body, i in zip(self.bodies, self.body_parts):
             color = palette.label_colour(self.prog.parts[i].label)
-            for obj in [body] + list(body.Group):
+            shown = body.Tip if body.TypeId == "PartDesign::Body" else body
+            members = list(body.Group) if body.TypeId == "PartDesign::Body" else \
+                [o for o in self.containers[i].Group if o.TypeId != "Spreadsheet::Sheet"]
+            for obj in [body] + members:
                 view = getattr(obj, "ViewObject", None)
                 if view is None:
                     continue
                 if hasattr(view, "ShapeColor"):
                     view.ShapeColor = color
                 if obj is not body and obj.TypeId != "App::Origin":
-                    view.Visibility = obj is body.Tip
+                    view.Visibility = obj is shown
 
 
 def _remove_new_objects(doc, before):
@@ -407,3 +620,18 @@ def _set_extent(feature, extent, cut, plan, i, aliases):
         feature.setExpression("Length2", plan.length(i, aliases["d2"]))
     else:
         feature.Type = "Length"
+
+
+def _set_extrusion(solid, extent, plan, i, aliases):
+    """A Part::Extrusion along the sketch normal over the program's span [-d2, d] (symmetric: [-d, d])."""
+    solid.DirMode = "Normal"
+    solid.Solid = True
+    solid.FaceMakerClass = "Part::FaceMakerBullseye"
+    solid.LengthFwd = extent.distance
+    solid.setExpression("LengthFwd", plan.length(i, aliases["d1"]))
+    if extent.type == "one_sided":
+        solid.LengthRev = 0.0
+        return
+    back = "d1" if extent.type == "symmetric" else "d2"
+    solid.LengthRev = extent.distance if extent.type == "symmetric" else extent.distance2
+    solid.setExpression("LengthRev", plan.length(i, aliases[back]))

@@ -136,23 +136,28 @@ def connect(address=None, token_file=None, python=None, options=(), timeout=CONN
             token_file = found[1] if found and found[0] == address else None
         if not token_file:
             raise ConnectionFailed("no token file for the server at %s; give its token file" % address)
-        return Client.from_token_file(address, token_file, timeout), None
+        return _greeted(Client.from_token_file(address, token_file, timeout), timeout), None
     found = discovered_server()
     if found:
         try:
-            client = Client.from_token_file(found[0], found[1], timeout)
-        except ConnectionFailed:
-            client = None  # a stale record of a server that has gone
-        try:
-            if client is not None:
-                client.call("health", timeout=timeout)
-                return client, None
+            return _greeted(Client.from_token_file(found[0], found[1], timeout), timeout), None
         except (ConnectionFailed, ServerError):
-            client.close()
+            pass  # a stale record of a server that has gone
     if not python:
         raise ConnectionFailed("no Img2CAD server is running and no Python interpreter is configured to start one")
     process, address, token_file = start_server(python, options)
-    return Client.from_token_file(address, token_file, timeout), process
+    return _greeted(Client.from_token_file(address, token_file, timeout), timeout), process
+
+
+def _greeted(client, timeout):
+    """`client` after one `health` call: the server closes a connection that has not shown its
+    token within a few seconds, and a connection kept for later must not be one of those."""
+    try:
+        client.call("health", timeout=timeout)
+    except BaseException:
+        client.close()
+        raise
+    return client
 
 
 class Client:

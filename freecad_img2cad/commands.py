@@ -10,7 +10,7 @@ import os
 
 import FreeCAD
 
-from . import builder, program, readback, resources
+from . import builder, program, provenance, readback, resources
 
 IMPORT_TRANSACTION = "Import CAD program"
 PROGRAM_FILTER = "Img2CAD program (*%s)" % program.SUFFIX
@@ -47,18 +47,45 @@ def build_program(doc, prog, progress=None):
     return model
 
 
-def export_program(doc, path):
-    """Read the (possibly edited) model in `doc` back into a program and save it atomically."""
-    prog = readback.read_program(doc)
+def export_program(doc, path, name=None):
+    """Read the (possibly edited) model in `doc` back into a program and save it atomically.
+    `name` picks the model when the document holds several (see model_name)."""
+    prog = readback.read_program(doc, name)
     program.save(prog, path)
     return prog
 
 
-def export_step(doc, path):
-    """Write the model in `doc` as one STEP file (atomically)."""
-    model = builder.find_model(doc)
+def export_step(doc, path, name=None):
+    """Write the model in `doc` (the one `name` picks) as one STEP file, atomically; deleted
+    parts are left out, with a warning."""
+    model = builder.find_model(doc, name)
+    for part in model.missing:
+        FreeCAD.Console.PrintWarning("%s: the part %s was deleted and is left out of the STEP file\n"
+                                     % (builder.root_label(model.provenance), part))
     builder.export_step(model, path)
     return model
+
+
+def model_name(doc, objects=(), ask=None):
+    """The root name of the model an export should write: the one the `objects` (a selection)
+    belong to, else the document's only model, else the one `ask(records)` picks ('' when the
+    user cancels). LookupError when there is none, when the objects belong to several, or when
+    the document holds several and there is nobody to ask."""
+    records = provenance.records(doc)
+    if not records:
+        raise LookupError("document %s holds no Img2CAD model" % doc.Label)
+    chosen = {r.Root: r for r in (builder.model_containing(o) for o in objects) if r is not None}
+    if len(chosen) > 1:
+        raise LookupError("the selection belongs to several Img2CAD models (%s): select objects of one of them"
+                          % ", ".join(sorted(builder.root_label(r) for r in chosen.values())))
+    if chosen:
+        return next(iter(chosen))
+    if len(records) > 1 and ask is not None:
+        return ask(records)
+    if len(records) > 1:
+        raise LookupError("document %s holds several Img2CAD models (%s): select the one to export"
+                          % (doc.Label, ", ".join(sorted(builder.root_label(r) for r in records))))
+    return records[0].Root
 
 
 def failure_text(path, error):
@@ -155,34 +182,58 @@ class ImportProgramCommand(_Command):
 
 
 class _ExportCommand(_Command):
-    """Ask for a file name, then write the active model with `export(doc, path)`."""
+    """Find the model to write (the selected one; asked for when the document holds several
+    and none is selected), ask for a file name, then write it with `export(doc, path, name)`."""
 
     def IsActive(self):
         return _has_document()
 
     def Activated(self):
+        import FreeCADGui
+
         title = self.menu_text.rstrip("…")
+        doc = FreeCAD.ActiveDocument
+        try:
+            selection = FreeCADGui.Selection.getSelection(doc.Name)
+            name = model_name(doc, selection, lambda found: choose_model(title, found))
+        except LookupError as e:
+            report_error(title, e)
+            return
+        if not name:
+            return
         path = choose_file(title, self.file_filter, save=True)
         if not path:
             return
         path = with_suffix(path, self.suffixes)
         try:
-            self.export(FreeCAD.ActiveDocument, path)
+            self.export(doc, path, name)
         except USER_ERRORS as e:
             report_error(title, failure_text(path, e))
+
+
+def choose_model(title, records):
+    """Ask which of these models to export; its root name, or '' if cancelled."""
+    from PySide import QtGui
+    import FreeCADGui
+
+    labels = {builder.root_label(r): r.Root for r in records}
+    label, ok = QtGui.QInputDialog.getItem(FreeCADGui.getMainWindow(), title,
+                                           "The document holds several Img2CAD models. Export which?",
+                                           sorted(labels), 0, False)
+    return labels[label] if ok else ""
 
 
 class ExportProgramCommand(_ExportCommand):
     name = "Img2CAD_ExportProgram"
     menu_text = "Export CAD program…"
-    tool_tip = "Save the active Img2CAD model, with your spreadsheet edits, as a program file"
+    tool_tip = "Save the selected Img2CAD model as it now is (cell edits, moves, added Pads and Pockets) as a program"
     file_filter, suffixes, export = PROGRAM_FILTER, (program.SUFFIX,), staticmethod(export_program)
 
 
 class ExportStepCommand(_ExportCommand):
     name = "Img2CAD_ExportStep"
     menu_text = "Export STEP…"
-    tool_tip = "Save the active Img2CAD model as one STEP file with a product per part"
+    tool_tip = "Save the selected Img2CAD model as one STEP file with a product per body, placed as the view shows it"
     file_filter, suffixes, export = STEP_FILTER, (".step", ".stp"), staticmethod(export_step)
 
 

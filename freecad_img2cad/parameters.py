@@ -11,12 +11,16 @@ roll``, extent ``d1`` (and ``d2`` for two-sided), and per loop ``l<k>`` (0 = out
 1.. = holes) and curve ``c<i>`` the end point ``x y``, an arc's ``sweep``, a circle's
 ``cx cy r``. A loop's start is the previous curve's end, so it has no cell.
 Cells hold unscaled program numbers; every length expression multiplies by the
-model sheet's ``scale``.
+model sheet's ``positive_scale``, which is the user's ``scale`` while that is above
+zero and an error otherwise: a zero scale would let every sketch solve into one point,
+from which no later scale brings it back.
 
-Repeated parts (same label, same structure) are linked: a copy's cell becomes a
-formula of the first instance's cell when the values say so: equal, negated
-(mirrored), or the origin turned about the z axis with the yaw turned alike
-(spokes 72 degrees apart; the angle sits in the copy's ``<part>_turn`` cell).
+Repeated parts are linked when the whole copy is an image of its part's first
+instance (see `links`): mirrored about the object's middle planes, repeated with
+a shift, or turned about the vertical axis (spokes 72 degrees apart; the angle sits
+in the copy's ``<part>_turn`` cell). Its cells then become formulas of the first
+instance's cells that keep it that image whatever is edited there; a part of the
+same label that is no such image keeps its own numbers.
 """
 
 import math
@@ -28,6 +32,7 @@ from . import program
 
 MODEL_SHEET = "Params_model"
 SCALE_ALIAS = "scale"
+GUARDED_SCALE_ALIAS = "positive_scale"
 SHEET_PREFIX = "Params_"
 LINK_TOL = 1e-6  # relative (to max(1, |value|)) tolerance for detecting linked values
 FIRST_ROW = 2  # row 1 holds the column headers
@@ -98,14 +103,16 @@ class Plan:
 
     @property
     def model_cells(self):
-        return (Cell(SCALE_ALIAS, "scale (multiplies every length)", 1.0, (), row=FIRST_ROW),)
+        return (Cell(SCALE_ALIAS, "scale (multiplies every length; must be above 0)", 1.0, (), row=FIRST_ROW),
+                Cell(GUARDED_SCALE_ALIAS, "scale used by the sketches and extrusions (an error unless scale > 0)",
+                     1.0, (), formula="=%s > 0 ? %s : 1 / 0" % (SCALE_ALIAS, SCALE_ALIAS), row=FIRST_ROW + 1))
 
     def ref(self, part_index, alias):
         return "%s.%s" % (self.parts[part_index].sheet, alias)
 
     def length(self, part_index, alias, factor=1):
         """Expression of a length cell in mm, times the model scale (and `factor`)."""
-        term = "%s * %s.%s" % (self.ref(part_index, alias), self.model_sheet, SCALE_ALIAS)
+        term = "%s * %s.%s" % (self.ref(part_index, alias), self.model_sheet, GUARDED_SCALE_ALIAS)
         if factor == 1:
             return term
         if factor == -1:
@@ -143,25 +150,24 @@ def sheet_name(part_name):
 
 
 def plan(prog, sheet_names=None, model_sheet=MODEL_SHEET, tol=LINK_TOL):
-    """The cells of every part, copies linked to their first instance.
+    """The cells of every part, copies linked to their first instance (see `links`).
 
     `sheet_names` maps part names to the spreadsheet object names FreeCAD gave
     (it renames on clashes); missing entries default to ``Params_<part>``.
     """
     sheet_names = sheet_names or {}
-    masters = _masters(prog)
-    centre = _rotation_centre(prog.symmetry)
+    sheets = [sheet_names.get(p.name, sheet_name(p.name)) for p in prog.parts]
+    own = [_part_cells(i, p) for i, p in enumerate(prog.parts)]
+    cells_by_part = {i: (sheets[i], extrusions) for i, (_, extrusions) in enumerate(own)}
+    linked = links(prog, cells_by_part, tol)
     parts = []
-    for i, part in enumerate(prog.parts):
-        cells, extrusions = _part_cells(i, part)
-        sheet = sheet_names.get(part.name, sheet_name(part.name))
+    for i, (part, (cells, extrusions)) in enumerate(zip(prog.parts, own)):
         master = None
-        if i in masters:
-            m = masters[i]
-            master = prog.parts[m].name
-            cells = _linked(cells, extrusions, parts[m], prog.parts[m], part, centre, tol)
+        if i in linked:
+            master = prog.parts[linked[i].master]
+            cells = _linked(cells, linked[i], part, master)
         cells = tuple(replace(c, row=FIRST_ROW + k) for k, c in enumerate(cells))
-        parts.append(PartSheet(part.name, sheet, cells, extrusions, master))
+        parts.append(PartSheet(part.name, sheets[i], cells, extrusions, master.name if master else None))
     aliases = [c.alias for p in parts for c in p.cells]
     bad = [a for a in aliases if not is_safe_alias(a)]
     if bad:
@@ -244,25 +250,50 @@ def _curve_kind(curve):
 
 
 # ----------------------------------------------------------------------------- links between copies
+#
+# A copy is linked only when the whole part is an image of an earlier first instance under one
+# map of the object: itself, mirrored about the object's middle planes x = c / y = c (the
+# program's reflection plane, else x = 0 and y = 0), or turned about the vertical axis, with
+# an optional shift along the axes the map leaves alone. The formulas then follow from the
+# map, so any edit of the first instance gives the map's image of it again: a mirrored copy's
+# profile is the first's profile mirrored (its vertices in reverse order), not the same one.
+
+WORLD_MAPS = ((1, 1, 1), (-1, 1, 1), (1, -1, 1), (-1, -1, 1))  # axis signs: itself, mirror in x, in y, both
+LOCAL_FLIPS = ((1, 1, 1), (-1, 1, 1), (1, -1, 1), (1, 1, -1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1), (-1, -1, -1))
 
 
-def structure_key(part):
-    """Parts with the same label and key can share cells: same operations, extents, curve kinds."""
-    return (part.label, tuple(
-        (e.operation, e.extent.type, tuple(tuple(_curve_kind(c) for c in loop.curves) for loop in e.profile.loops))
-        for e in part.extrusions))
+@dataclass(frozen=True)
+class Link:
+    """How a copy follows its first instance: formulas by alias, and the turn cell's angle if turned."""
+
+    master: int  # part index of the first instance
+    formulas: dict  # copy alias -> "=..." formula
+    turn: Optional[float] = None
+    shifted: int = 0  # how many world axes the copy is moved along (unlinked origin cells)
 
 
-def _masters(prog):
-    """copy part index -> index of the first part with the same structure key."""
-    first, out = {}, {}
+def links(prog, cells, tol=LINK_TOL):
+    """copy part index -> Link, for every part that is an image of an earlier first instance.
+
+    `cells`: part index -> (sheet name, its ExtrusionCells), for the aliases of the formulas."""
+    centre = _rotation_centre(prog.symmetry)
+    planes = _mirror_planes(prog.symmetry)
+    out, roots = {}, []
     for i, part in enumerate(prog.parts):
-        key = structure_key(part)
-        if key in first:
-            out[i] = first[key]
+        for m in roots:
+            link = _image(m, prog.parts[m], part, cells[m], cells[i], centre, planes, tol)
+            if link is not None:
+                out[i] = link
+                break
         else:
-            first[key] = i
+            roots.append(i)
     return out
+
+
+def _masters(prog, tol=LINK_TOL):
+    """copy part index -> index of its first instance (the parts `plan` links)."""
+    cells = {i: (sheet_name(p.name), _part_cells(i, p)[1]) for i, p in enumerate(prog.parts)}
+    return {i: link.master for i, link in links(prog, cells, tol).items()}
 
 
 def _rotation_centre(symmetry):
@@ -272,8 +303,206 @@ def _rotation_centre(symmetry):
     return (0.0, 0.0)
 
 
+def _mirror_planes(symmetry):
+    """(c_x, c_y): the object's middle planes x = c_x and y = c_y, moved to the program's
+    reflection plane when it is one of them."""
+    planes = [0.0, 0.0]
+    if symmetry.type == "reflection":
+        for axis in range(2):
+            if abs(abs(symmetry.vector[axis]) - 1.0) < 1e-9:
+                planes[axis] = symmetry.origin[axis]
+    return tuple(planes)
+
+
 def _close(a, b, tol):
     return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
+
+
+def _image(m, master, copy, mcells, ccells, centre, planes, tol):
+    """The Link of `copy` to `master` under the map that moves it least, or None."""
+    if master.label != copy.label or len(master.extrusions) != len(copy.extrusions) \
+            or any(em.operation != ec.operation for em, ec in zip(master.extrusions, copy.extrusions)):
+        return None
+    found = [link for link in (_mirrored(m, master, copy, mcells, ccells, signs, planes, tol) for signs in WORLD_MAPS)
+             if link is not None]
+    turned = _turned_link(m, master, copy, mcells, ccells, centre, tol)
+    if turned is not None:
+        found.append(turned)
+    return min(found, key=lambda link: link.shifted) if found else None
+
+
+def _mirrored(m, master, copy, mcells, ccells, signs, planes, tol):
+    """The Link when `copy` is p -> S p + t of `master` (S = diag(signs)), t = 2c on mirrored axes."""
+    em0, ec0 = master.extrusions[0], copy.extrusions[0]
+    shift = [2.0 * planes[a] if signs[a] < 0 else ec0.plane.origin[a] - em0.plane.origin[a] for a in range(3)]
+    moved = [signs[a] > 0 and not _close(shift[a], 0.0, tol) for a in range(3)]
+    sheet, formulas = mcells[0], {}
+    for em, ec, me, ce in zip(master.extrusions, copy.extrusions, mcells[1], ccells[1]):
+        for a, key in enumerate(("ox", "oy", "oz")):
+            m_value, c_value = em.plane.origin[a], ec.plane.origin[a]
+            if not _close(c_value, signs[a] * m_value + shift[a], tol):
+                return None
+            if not moved[a]:
+                formulas[ce.aliases[key]] = _follow(sheet, me.aliases[key], signs[a], shift[a] if signs[a] < 0 else 0.0)
+        follows = _flipped(em, ec, me, ce, signs, tol)
+        if follows is None:
+            return None
+        formulas.update({alias: _follow(sheet, *rest) for alias, rest in follows.items()})
+    return Link(m, formulas, shifted=sum(moved))
+
+
+def _flipped(em, ec, me, ce, signs, tol):
+    """copy alias -> (master alias, sign, offset) when extrusion ec is em under the world axis
+    signs, with the sketch's own axes flipped as the plane needs; None when no flip fits."""
+    det = signs[0] * signs[1] * signs[2]
+    for flip in LOCAL_FLIPS:
+        if flip[0] * flip[1] * flip[2] != det:
+            continue
+        for form in _rotation_forms(signs, flip):
+            angles = _angles_follow(em, ec, me, ce, form, tol)
+            if angles is None:
+                continue
+            rest = _shape_follows(em, ec, me, ce, flip, tol)
+            if rest is not None:
+                return dict(angles, **rest)
+    return None
+
+
+def _rotation_forms(signs, flip):
+    """The two (sign, offset) triples for yaw, pitch, roll that turn a plane's rotation R into
+    S·R·D for every R (S = diag(signs) in the world, D = diag(flip) in the sketch).
+
+    S·R·S negates the angles about the axes S does not keep; S·D is a half turn (or none)
+    about one sketch axis, which shifts or negates angles; (y + 180, 180 - p, r + 180) is the
+    same rotation as (y, p, r)."""
+    det = signs[0] * signs[1] * signs[2]
+    (ay, by), (ap, bp), (ar, br) = (det * signs[2], 0.0), (det * signs[1], 0.0), (det * signs[0], 0.0)
+    half_turn = tuple(s * f for s, f in zip(signs, flip))
+    if half_turn == (1, -1, -1):  # about x
+        br += 180.0
+    elif half_turn == (-1, 1, -1):  # about y
+        bp, ar, br = bp + 180.0, -ar, -br
+    elif half_turn == (-1, -1, 1):  # about z
+        by, ap, bp, ar, br = by + 180.0, -ap, -bp, -ar, -br
+    return (((ay, by), (ap, bp), (ar, br)), ((ay, by + 180.0), (-ap, 180.0 - bp), (ar, br + 180.0)))
+
+
+def _angles_follow(em, ec, me, ce, form, tol):
+    """copy angle alias -> (master alias, sign, offset) when ec's yaw/pitch/roll are `form` of em's."""
+    out = {}
+    for k, key in enumerate(("yaw", "pitch", "roll")):
+        sign, offset = form[k]
+        value = sign * em.plane.rotation[k] + offset
+        wraps = round((ec.plane.rotation[k] - value) / 360.0)
+        if not _close(ec.plane.rotation[k], value + 360.0 * wraps, tol):
+            return None
+        out[ce.aliases[key]] = (me.aliases[key], sign, offset + 360.0 * wraps)
+    return out
+
+
+def _shape_follows(em, ec, me, ce, flip, tol):
+    """copy alias -> (master alias, sign, 0) for the extent and profile of ec, which is em seen
+    with its sketch axes flipped by `flip` (a flipped normal swaps the two sides of the extent)."""
+    out = _extent_follows(em.extent, ec.extent, me.aliases, ce.aliases, flip[2] < 0, tol)
+    if out is None:
+        return None
+    mloops, cloops = em.profile.loops, ec.profile.loops
+    if len(mloops) != len(cloops):
+        return None
+    unused = list(range(1, len(mloops)))
+    pairs = [(0, 0)]
+    for k in range(1, len(cloops)):  # holes may come in any order
+        match = next((h for h in unused if _loop_follows(mloops[h], cloops[k], flip, tol) is not None), None)
+        if match is None:
+            return None
+        unused.remove(match)
+        pairs.append((match, k))
+    for mk, ck in pairs:
+        follows = _loop_follows(mloops[mk], cloops[ck], flip, tol)
+        if follows is None:
+            return None
+        for c, key, mc, mkey, sign in follows:
+            out[ce.loops[ck][c].aliases[key]] = (me.loops[mk][mc].aliases[mkey], sign, 0.0)
+    return out
+
+
+def _extent_follows(me, ce, maliases, caliases, flipped, tol):
+    pairs = [("d1", "d1")] + ([("d2", "d2")] if me.type == "two_sided" else [])
+    if flipped and me.type == "one_sided":
+        return None  # [0, d] seen from behind is [-d, 0]: not a one-sided extent
+    if flipped and me.type == "two_sided":
+        pairs = [("d1", "d2"), ("d2", "d1")]
+    values = {"d1": me.distance, "d2": me.distance2}
+    cvalues = {"d1": ce.distance, "d2": ce.distance2}
+    if ce.type != me.type or not all(_close(cvalues[c], values[m], tol) for c, m in pairs):
+        return None
+    return {caliases[c]: (maliases[m], 1, 0.0) for c, m in pairs}
+
+
+def _loop_follows(ml, cl, flip, tol):
+    """[(copy curve, key, master curve, key, sign)] when loop cl is loop ml with (u, v) -> (du u, dv v),
+    else None. A flip that mirrors the sketch reverses the loop to keep it counter-clockwise:
+    the copy's curve i is then the master's curve j run backwards (same sweep), ending where
+    master curve j starts."""
+    du, dv = flip[0], flip[1]
+    if ml.is_circle or cl.is_circle:
+        if not (ml.is_circle and cl.is_circle):
+            return None
+        mc, cc = ml.curves[0], cl.curves[0]
+        if _close(cc.center[0], du * mc.center[0], tol) and _close(cc.center[1], dv * mc.center[1], tol) \
+                and _close(cc.radius, mc.radius, tol):
+            return [(0, "cx", 0, "cx", du), (0, "cy", 0, "cy", dv), (0, "r", 0, "r", 1)]
+        return None
+    n = len(ml.curves)
+    if len(cl.curves) != n:
+        return None
+    for start in range(n):
+        out = []
+        for i, cc in enumerate(cl.curves):
+            j = (i + start) % n if du * dv > 0 else (start - i) % n  # the master curve copy curve i runs along
+            end = j if du * dv > 0 else (j - 1) % n  # the master curve that ends where copy curve i ends
+            mj, me = ml.curves[j], ml.curves[end]
+            if type(mj) is not type(cc) or not (_close(cc.end[0], du * me.end[0], tol)
+                                                and _close(cc.end[1], dv * me.end[1], tol)):
+                break
+            out += [(i, "x", end, "x", du), (i, "y", end, "y", dv)]
+            if isinstance(cc, program.Arc):
+                if not _close(cc.sweep, mj.sweep, tol):
+                    break
+                out.append((i, "sweep", j, "sweep", 1))
+        else:
+            return out
+    return None
+
+
+def _turned_link(m, master, copy, mcells, ccells, centre, tol):
+    """The Link when every extrusion of `copy` is `master`'s turned about the vertical axis at `centre`."""
+    turn = _turn(master, copy, tol)
+    if turn is None:
+        return None
+    sheet, turn_alias, formulas = mcells[0], "%s_turn" % copy.name, {}
+    for em, ec, me, ce in zip(master.extrusions, copy.extrusions, mcells[1], ccells[1]):
+        if not _turned(em, ec, turn, centre, tol):
+            return None
+        rest = _shape_follows(em, ec, me, ce, (1, 1, 1), tol)
+        if rest is None:
+            return None
+        wraps = round((ec.plane.rotation[0] - em.plane.rotation[0] - turn) / 360.0)
+        formulas.update(_turn_formulas(sheet, me.aliases, ce.aliases, turn_alias, centre, wraps))
+        for key in ("oz", "pitch", "roll"):
+            formulas[ce.aliases[key]] = _follow(sheet, me.aliases[key])
+        formulas.update({alias: _follow(sheet, *r) for alias, r in rest.items()})
+    return Link(m, formulas, turn)
+
+
+def _follow(sheet, alias, sign=1, offset=0.0):
+    """A copy cell's formula: sign * the master's cell + offset."""
+    ref = "%s.%s" % (sheet, alias)
+    if offset == 0.0:
+        return "=" + ("-" if sign < 0 else "") + ref
+    if sign < 0:
+        return "=%s - %s" % (number_text(offset), ref)
+    return "=%s %s %s" % (ref, "+" if offset > 0 else "-", number_text(abs(offset)))
 
 
 def _turn(master, copy, tol):
@@ -319,29 +548,11 @@ def _turn_formulas(master_sheet, ma, ca, turn_alias, centre, yaw_wraps):
     return {ca["ox"]: x, ca["oy"]: y, ca["yaw"]: "=%s + %s%s" % (yaw, turn_alias, wrap)}
 
 
-def _linked(cells, extrusions, master_sheet, master, copy, centre, tol):
-    """The copy's cells with link formulas wherever its values follow the master's."""
-    formulas = {}
-    turn = _turn(master, copy, tol)
-    turn_alias = "%s_turn" % copy.name
-    if turn is not None:
-        for em, ec, mcells, ccells in zip(master.extrusions, copy.extrusions, master_sheet.extrusions, extrusions):
-            if _turned(em, ec, turn, centre, tol):
-                wraps = round((ec.plane.rotation[0] - em.plane.rotation[0] - turn) / 360.0)
-                formulas.update(_turn_formulas(master_sheet.sheet, mcells.aliases, ccells.aliases, turn_alias,
-                                               centre, wraps))
-    out = []
-    for mc, cc in zip(master_sheet.cells, cells):  # same structure: the same cells in the same order
-        formula = formulas.get(cc.alias)
-        if formula is None:
-            ref = "%s.%s" % (master_sheet.sheet, mc.alias)
-            if _close(cc.value, mc.value, tol):
-                formula = "=" + ref
-            elif _close(cc.value, -mc.value, tol) and not _close(mc.value, 0.0, tol):
-                formula = "=-" + ref
-        out.append(replace(cc, formula=formula))
-    if formulas:
-        out.insert(0, Cell(turn_alias, "turn about the z axis from %s (deg)" % master.name, turn, ()))
+def _linked(cells, link, copy, master):
+    """The copy's cells with the link's formulas, its turn cell first when it is turned."""
+    out = [replace(c, formula=link.formulas.get(c.alias)) for c in cells]
+    if link.turn is not None:
+        out.insert(0, Cell("%s_turn" % copy.name, "turn about the z axis from %s (deg)" % master.name, link.turn, ()))
     return out
 
 

@@ -45,3 +45,34 @@ def connect(start=True, timeout=client.CONNECT_TIMEOUT):
     return client.connect(values["ServerAddress"] or None, values["TokenFile"] or None,
                           python=values["PythonExecutable"] if start else None,
                           options=server_options(values), timeout=timeout)
+
+
+def server_status(timeout):
+    """(health reply or None, text): the server the workbench would use, or why none answers
+    (no server recorded, a recorded one gone, the configured address silent) and what
+    Predict will do about it."""
+    values = settings()
+    address = values["ServerAddress"]
+    try:
+        if address:
+            where = "The server set in the Img2CAD preferences (%s)" % address
+            connection, _ = client.connect(address, values["TokenFile"] or None, timeout=timeout)
+        else:
+            found = client.discovered_server()
+            if found is None:
+                return None, "No Img2CAD server is running (none is recorded in %s). %s" % (
+                    client.runtime_dir(), _what_predict_does(values))
+            where = "The server recorded in %s (at %s)" % (client.runtime_dir(), found[0])
+            connection = client.Client.from_token_file(found[0], found[1], timeout)
+        with connection:
+            return connection.call("health", timeout=timeout), "Server at %s: running" % connection.address
+    except (client.ConnectionFailed, client.ServerError, ValueError) as e:
+        then = "Start it, or clear the address to let Predict start one." if address else _what_predict_does(values)
+        return None, "%s does not answer (%s). %s" % (where, e, then)
+
+
+def _what_predict_does(values):
+    if values["PythonExecutable"]:
+        return "Predict starts one with %s." % values["PythonExecutable"]
+    return ("Set the Python of the Img2CAD venv in Edit > Preferences > Img2CAD so that Predict can start one, "
+            "or start one yourself with `img2cad serve`.")

@@ -9,7 +9,7 @@ proxy as ``freecad_img2cad.provenance.Provenance``: never rename either.
 import json
 
 FORMAT = "img2cad-provenance"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: Bindings also names each part's objects ("parts"), so deletions can be told apart
 GROUP = "Img2CAD"
 
 _PROPERTIES = (
@@ -62,9 +62,17 @@ def create(doc, name="Img2CAD_provenance"):
 
 def is_provenance(obj):
     """True for a record made by `create`, even when its proxy module could not be loaded."""
-    return "Img2CADFormat" in obj.PropertiesList and obj.Img2CADFormat == FORMAT
+    return obj.TypeId == "App::FeaturePython" and "Img2CADFormat" in obj.PropertiesList \
+        and obj.Img2CADFormat == FORMAT
+
+
+def records(doc):
+    """The provenance records of every Img2CAD model in `doc`."""
+    return [o for o in doc.Objects if is_provenance(o)]
 
 
 def bindings(obj):
-    """The decoded Bindings property: {"model_sheet": name, "cells": [[sheet, alias, address, paths]...]}."""
+    """The decoded Bindings property: {"model_sheet": name, "scale": alias, "cells": [[sheet, alias,
+    address, paths]...], "parts": [{"container", "sheet", "bodies": [names], "features": [[name,
+    extrusion index]...]} per program part] (version 2 on)}."""
     return json.loads(obj.Bindings)

@@ -1,7 +1,11 @@
 """The *Image to CAD…* task panel: choose a photo, ask the inference server for candidates
 (in a worker thread, with progress and Cancel, so the GUI never freezes), look at each
 candidate's thumbnail and at the model drawn over the photo, and build the chosen one as an
-editable PartDesign model in one undo step.
+editable PartDesign model in one undo step, its progress shown in the panel.
+
+The panel fits the combo view at its default width, and it can be closed at any time: a
+request still running is cancelled and its last signals are dropped, since the panel's
+widgets are gone by then.
 """
 
 import base64
@@ -20,6 +24,7 @@ THUMBNAIL_SIZE = QtCore.QSize(96, 72)
 FIT_MODES = ("off", "fast", "full")  # the server's `fit` parameter
 DEFAULT_VARIETY = 0.25  # the server's default sampling temperature (img2cad.stage2.TEMPERATURE)
 STATUS_TIMEOUT = 1.0  # s: the status check runs on the GUI thread, so it must be quick
+CANCEL_WAIT_MS = 5000  # how long Cancel waits for the worker to notice the broken connection
 
 
 class PredictWorker(QtCore.QObject):
@@ -64,6 +69,7 @@ class ImageToCADPanel:
     def __init__(self, image=""):
         self.reply = None
         self.thread = self.worker = None
+        self.closed = False
         self.form = QtGui.QWidget()
         self.form.setWindowTitle("Image to CAD")
         layout = QtGui.QVBoxLayout(self.form)
@@ -73,6 +79,7 @@ class ImageToCADPanel:
         layout.addWidget(self._result_group())
         self.set_image(image)
         self.refresh_status()
+        self.form.destroyed.connect(self._gone)  # FreeCAD may close the dialog without asking reject()
 
     # ---------------------------------------------------------------- widgets
 
@@ -94,6 +101,7 @@ class ImageToCADPanel:
     def _options_group(self):
         group = QtGui.QGroupBox("Options")
         form = QtGui.QFormLayout(group)
+        form.setRowWrapPolicy(QtGui.QFormLayout.WrapLongRows)  # fields go below their labels when narrow
         self.category = QtGui.QComboBox()
         self.category.addItems(list(CATEGORIES))
         self.candidates = QtGui.QSpinBox()
@@ -113,7 +121,8 @@ class ImageToCADPanel:
         self.fit.setToolTip("Fit each candidate's camera and dimensions to the photo's outline and rank by how well "
                             "it matches: off keeps the models' first answers unchecked, full fits longer.")
         self.known = QtGui.QLineEdit()
-        self.known.setPlaceholderText("optional, e.g. seat height 450 mm")
+        self.known.setPlaceholderText("e.g. seat height 450 mm")
+        self.known.setToolTip("Optional: one real size of the object, to scale the model to it.")
         form.addRow("Category", self.category)
         form.addRow("Candidates", self.candidates)
         form.addRow("", self.guidance)
@@ -143,8 +152,11 @@ class ImageToCADPanel:
         return group
 
     def _result_group(self):
-        group = QtGui.QGroupBox("Candidates (OK builds the selected one)")
+        group = QtGui.QGroupBox("Candidates")
         box = QtGui.QVBoxLayout(group)
+        hint = QtGui.QLabel("OK builds the selected one.")
+        hint.setWordWrap(True)
+        box.addWidget(hint)
         self.candidate_list = QtGui.QListWidget()
         self.candidate_list.setViewMode(QtGui.QListView.IconMode)
         self.candidate_list.setIconSize(THUMBNAIL_SIZE)
@@ -174,13 +186,24 @@ class ImageToCADPanel:
         except commands.USER_ERRORS as e:
             commands.report_error(commands.IMPORT_TRANSACTION, e)
             return False
-        FreeCADGui.Control.closeDialog()
+        self.close()
         return True
 
     def reject(self):
-        self.cancel()
-        FreeCADGui.Control.closeDialog()
+        self.close()
         return True
+
+    def close(self):
+        """Cancel what runs and close; later signals of the worker are dropped (the widgets go
+        with the dialog)."""
+        self.cancel()
+        self.closed = True
+        FreeCADGui.Control.closeDialog()
+
+    def _gone(self, *args):
+        self.closed = True
+        if self.worker is not None:
+            self.worker.cancel()
 
     # ---------------------------------------------------------------- actions
 
@@ -200,16 +223,11 @@ class ImageToCADPanel:
                                                  QtCore.Qt.SmoothTransformation))
 
     def refresh_status(self):
-        try:
-            connection, _ = preferences.connect(start=False, timeout=STATUS_TIMEOUT)
-            with connection:
-                health = connection.call("health", timeout=STATUS_TIMEOUT)
+        health, text = preferences.server_status(STATUS_TIMEOUT)
+        if health is not None:
             loaded = [stage for stage, state in health.get("models", {}).items() if state.get("loaded")]
-            self.status.setText("Server at %s: running; models loaded: %s" % (
-                connection.address, ", ".join(loaded) or "not yet (they load on the first request)"))
-        except (client.ConnectionFailed, client.ServerError, ValueError) as e:
-            python = preferences.settings()["PythonExecutable"] or "(no interpreter configured)"
-            self.status.setText("No server answers (%s). Predict starts one with %s." % (e, python))
+            text += "; models loaded: %s" % (", ".join(loaded) or "not yet (they load on the first request)")
+        self.status.setText(text)
 
     def params(self):
         params = {"image": os.path.abspath(self.image_edit.text()), "name": os.path.basename(self.image_edit.text()),
@@ -232,11 +250,13 @@ class ImageToCADPanel:
         self.thread = QtCore.QThread()
         self.worker.moveToThread(self.thread)
         self.thread.started.connect(self.worker.run)
-        self.worker.progress.connect(self.on_progress)
-        self.worker.finished.connect(self.on_finished)
-        self.worker.failed.connect(self.on_failed)
+        worker = self.worker  # each slot hears which request spoke: a cancelled one's last words are dropped
+        worker.progress.connect(lambda fraction, text: self.on_progress(worker, fraction, text))
+        worker.finished.connect(lambda reply: self.on_finished(worker, reply))
+        worker.failed.connect(lambda message: self.on_failed(worker, message))
         self.worker.finished.connect(self.thread.quit)
         self.worker.failed.connect(self.thread.quit)
+        _keep_until_finished(self.thread, self.worker)
         self.predict_button.setEnabled(False)
         self.cancel_button.setEnabled(True)
         self.progress.setValue(0)
@@ -244,11 +264,16 @@ class ImageToCADPanel:
         self.thread.start()
 
     def cancel(self):
-        if self.worker is not None and self.thread is not None and self.thread.isRunning():
+        """Stop a running request; the panel says so plainly (a cancel is no failure)."""
+        if self.busy():
             self.worker.cancel()
             self.thread.quit()
-            self.thread.wait(5000)
-        self._idle()
+            self.thread.wait(CANCEL_WAIT_MS)
+            self.progress.setValue(0)
+            self.progress_text.setText("Cancelled.")
+            FreeCAD.Console.PrintMessage("Image to CAD: request cancelled\n")
+        if not self.closed:
+            self._idle()
 
     def busy(self):
         return self.thread is not None and self.thread.isRunning()
@@ -257,11 +282,18 @@ class ImageToCADPanel:
         self.predict_button.setEnabled(True)
         self.cancel_button.setEnabled(False)
 
-    def on_progress(self, fraction, text):
-        self.progress.setValue(round(100 * fraction))
-        self.progress_text.setText(text)
+    def _current(self, worker):
+        """True when `worker` runs this open panel's request and was not cancelled."""
+        return not self.closed and worker is self.worker and not worker.cancelled
 
-    def on_finished(self, reply):
+    def on_progress(self, worker, fraction, text):
+        if self._current(worker):
+            self.progress.setValue(round(100 * fraction))
+            self.progress_text.setText(text)
+
+    def on_finished(self, worker, reply):
+        if not self._current(worker):
+            return
         self._idle()
         self.reply = reply
         self.progress.setValue(100)
@@ -274,7 +306,9 @@ class ImageToCADPanel:
             self.candidate_list.addItem(item)
         self.candidate_list.setCurrentRow(0)
 
-    def on_failed(self, message):
+    def on_failed(self, worker, message):
+        if not self._current(worker):
+            return
         self._idle()
         self.progress.setValue(0)
         self.progress_text.setText("Failed: %s" % message)
@@ -296,15 +330,27 @@ class ImageToCADPanel:
                                                  QtCore.Qt.SmoothTransformation))
 
     def build(self, candidate):
-        """Build `candidate` in the active document (a new one if none) as one undo step."""
+        """Build `candidate` in the active document (a new one if none) as one undo step,
+        showing its progress: the panel repaints between parts, and takes no input meanwhile."""
         prog = program.from_dict(candidate["program"])
         doc = FreeCAD.ActiveDocument
         if doc is None:
             stem = program.stem(self.image_edit.text()) or "Img2CAD"
             doc = FreeCAD.newDocument(stem, stem)
-        model = commands.build_program(doc, prog)
+        self.form.setEnabled(False)
+        QtGui.QApplication.setOverrideCursor(QtCore.Qt.WaitCursor)
+        try:
+            model = commands.build_program(doc, prog, progress=self.on_build_progress)
+        finally:
+            QtGui.QApplication.restoreOverrideCursor()
+            self.form.setEnabled(True)
         commands.fit_view(doc)
         return model
+
+    def on_build_progress(self, fraction, text):
+        self.progress.setValue(round(100 * fraction))
+        self.progress_text.setText("Building: %s" % text)
+        QtGui.QApplication.processEvents(QtCore.QEventLoop.ExcludeUserInputEvents)
 
 
 def _pixmap(encoded):
@@ -325,7 +371,14 @@ def _icon(encoded):
     return QtGui.QIcon(_pixmap(encoded))
 
 
-current = None  # the open panel: keeps its worker thread referenced while it runs; macros can drive it
+current = None  # the open panel, for macros and tests
+_running = []  # (thread, worker) of requests not finished yet: a closed panel's thread must outlive it
+
+
+def _keep_until_finished(thread, worker):
+    pair = (thread, worker)
+    _running.append(pair)
+    thread.finished.connect(lambda: _running.remove(pair) if pair in _running else None)
 
 
 def open_panel(image=""):

@@ -180,7 +180,7 @@ def test_equal_and_negated_values_link_to_the_first_instance():
     assert f["leg_3_e0_ox"] == "=-Params_leg_0.leg_0_e0_ox"
     assert f["leg_3_e0_oy"] == "=-Params_leg_0.leg_0_e0_oy"
     assert f["leg_3_e0_d1"] == "=Params_leg_0.leg_0_e0_d1"
-    assert f["leg_3_e0_l0_c0_x"] == "=Params_leg_0.leg_0_e0_l0_c0_x"
+    assert f["leg_3_e0_l0_c0_x"] == "=-Params_leg_0.leg_0_e0_l0_c2_x"  # mirrored: the profile turns over too
     assert formulas(plan, "leg_1")["leg_1_e0_oy"] == "=Params_leg_0.leg_0_e0_oy"
     assert all(v is None for v in formulas(plan, "leg_0").values())
     assert plan.parts[3].master == "leg_0" and plan.parts[0].master is None
@@ -238,11 +238,11 @@ def test_turn_about_the_programs_rotational_axis():
             assert evaluate(plan, cell.formula, k) == pytest.approx(prog.parts[k].extrusions[0].plane.origin[axis])
 
 
-def test_a_yaw_change_without_the_matching_origin_is_not_a_turn():
+def test_a_yaw_change_without_the_matching_origin_is_no_link():
     prog = make([part("leg", 0, origin=(100, 0, 0)), part("leg", 1, origin=(100, 0, 0), rotation=(45, 0, 0))])
     f = formulas(parameters.plan(prog), "leg_1")
     assert "leg_1_turn" not in f
-    assert f["leg_1_e0_yaw"] is None and f["leg_1_e0_ox"] == "=Params_leg_0.leg_0_e0_ox"
+    assert f["leg_1_e0_yaw"] is None and f["leg_1_e0_ox"] is None  # no image of leg_0: its own numbers
 
 
 def test_examples_link_their_repeated_parts():
@@ -266,13 +266,13 @@ def test_examples_link_their_repeated_parts():
 def test_expressions_use_the_sheet_names_freecad_gave():
     prog = legs([(-150, -120, 0), (150, -120, 0)])
     plan = parameters.plan(prog, {"leg_0": "Params_leg_0001"}, model_sheet="Params_model001")
-    assert plan.length(0, "leg_0_e0_d1") == "Params_leg_0001.leg_0_e0_d1 * Params_model001.scale"
-    assert plan.length(0, "leg_0_e0_d1", 2) == "2 * Params_leg_0001.leg_0_e0_d1 * Params_model001.scale"
+    assert plan.length(0, "leg_0_e0_d1") == "Params_leg_0001.leg_0_e0_d1 * Params_model001.positive_scale"
+    assert plan.length(0, "leg_0_e0_d1", 2) == "2 * Params_leg_0001.leg_0_e0_d1 * Params_model001.positive_scale"
     assert plan.angle(1, "leg_1_e0_l0_c0_x", -1) == "-Params_leg_1.leg_1_e0_l0_c0_x"
     assert formulas(plan, "leg_1")["leg_1_e0_ox"] == "=-Params_leg_0001.leg_0_e0_ox"
     assert plan.placement(1, 0) == (
-        "create(<<placement>>; create(<<vector>>; Params_leg_1.leg_1_e0_ox * Params_model001.scale; "
-        "Params_leg_1.leg_1_e0_oy * Params_model001.scale; Params_leg_1.leg_1_e0_oz * Params_model001.scale); "
+        "create(<<placement>>; create(<<vector>>; Params_leg_1.leg_1_e0_ox * Params_model001.positive_scale; "
+        "Params_leg_1.leg_1_e0_oy * Params_model001.positive_scale; Params_leg_1.leg_1_e0_oz * Params_model001.positive_scale); "
         "create(<<rotation>>; Params_leg_1.leg_1_e0_yaw; Params_leg_1.leg_1_e0_pitch; Params_leg_1.leg_1_e0_roll))")
 
 

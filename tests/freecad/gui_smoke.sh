@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# GUI smoke test: the real FreeCAD GUI under Xvfb runs tests/freecad/gui_smoke.py.
+# GUI smoke test: the real FreeCAD GUI under Xvfb opens examples/chair.img2cad.json from its
+# command line and runs tests/freecad/gui_smoke.py.
 # Passes only if FreeCAD exits 0 within the time limit AND the script's result file says ok
 # (FreeCAD's exit code alone proves nothing). Uses $FREECAD_USER_HOME when set (scripts/test.sh
 # links the checkout there as Mod/Img2CAD), else a scratch one with that link.
@@ -21,14 +22,15 @@ export IMG2CAD_REPO="$root" QTWEBENGINE_DISABLE_SANDBOX=1
 # The panel test starts its own inference server; its token and discovery files stay in here.
 export IMG2CAD_RUNTIME_DIR="$scratch/run"
 
-# run_gui NAME SCRIPT OUT LIMIT: FreeCAD runs SCRIPT as a macro; passes if it exits 0 within LIMIT
-# seconds and OUT/result.json says ok.
+# run_gui NAME SCRIPT OUT LIMIT [FILE...]: FreeCAD opens the FILEs, then runs SCRIPT as a macro;
+# passes if it exits 0 within LIMIT seconds and OUT/result.json says ok.
 run_gui() {
   local name=$1 script=$2 out=$3 limit=$4
+  shift 4
   mkdir -p "$out"
   rm -f "$out/result.json"
   IMG2CAD_SMOKE_OUT="$out" timeout -k 10 "$limit" xvfb-run -a -s "-screen 0 1600x1000x24" \
-    freecad "$script" >"$scratch/$name.log" 2>&1
+    freecad "$@" "$script" >"$scratch/$name.log" 2>&1
   local rc=$?
   grep '^ok:\|result:' "$scratch/$name.log"
   if [ "$rc" -eq 0 ] && grep -q '"ok": true' "$out/result.json" 2>/dev/null; then
@@ -42,7 +44,9 @@ run_gui() {
 }
 
 status=0
-run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" "$limit" || status=1
+# the chair program on the command line: FreeCAD must open it with the Img2CAD importer
+run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" "$limit" \
+  "$root/examples/chair.img2cad.json" || status=1
 # The Image to CAD panel needs the shipped model weights (stage 1 and the chair assembler).
 weights="$root/inference/img2cad/weights"
 if [ -f "$weights/structure-builtin.safetensors" ] && [ -f "$weights/assembler-chair.safetensors" ]; then

@@ -66,6 +66,31 @@ def five_spokes():
     return make_program([column] + spokes)
 
 
+def l_profile(x0, y0):
+    """An L outline with its corner at (x0, y0): no mirror symmetry of its own."""
+    return {"start": [x0, y0], "curves": [{"type": "line", "end": p} for p in (
+        [x0 + 60, y0], [x0 + 60, y0 + 20], [x0 + 20, y0 + 20], [x0 + 20, y0 + 80], [x0, y0 + 80], [x0, y0])]}
+
+
+def mirrored_arms():
+    """Two arms mirrored about x = 0, as stage 2 writes them: the right one's outline is the
+    left one's mirrored (vertices in reverse order, starting elsewhere), sketched on the same plane."""
+    left = extrusion(l_profile(-260, 0), origin=(0, 0, 400), extent=("one_sided", 25.0))
+    right = {"start": [260, 0], "curves": [{"type": "line", "end": p} for p in (
+        [260, 80], [240, 80], [240, 20], [200, 20], [200, 0], [260, 0])]}
+    return make_program([("arm", 0, [left]), ("arm", 1, [extrusion(right, origin=(0, 0, 400),
+                                                                  extent=("one_sided", 25.0))])],
+                        symmetry={"type": "reflection", "origin": [0, 0, 0], "normal": [1, 0, 0]})
+
+
+def slotted_top():
+    """A table top that a slot cuts into two pieces (valid, but no PartDesign Body can hold it in 0.20)."""
+    top = ("top", 0, [extrusion(rect(-500, -300, 500, 300), origin=(0, 0, 700), extent=("one_sided", 25.0)),
+                      extrusion(rect(-15, -400, 15, 400), origin=(0, 0, 690), extent=("one_sided", 50.0),
+                                operation="cut")])
+    return make_program([top], category="table")
+
+
 def load_example(name):
     path = os.path.join(REPO, "examples", name + program.SUFFIX)
     if not os.path.exists(path):
@@ -129,7 +154,7 @@ def reference_object(prog):
 
 
 def part_shape(model, name):
-    shapes = [b.Shape for b in model.part_bodies[name]]
+    shapes = [builder.placed_shape(b) for b in model.part_bodies[name]]
     shape = shapes[0]
     for other in shapes[1:]:
         shape = builder.union(shape, other)
@@ -163,6 +188,18 @@ class FreeCADCase(unittest.TestCase):
         got = (box.XMin, box.YMin, box.ZMin, box.XMax, box.YMax, box.ZMax)
         for g, e in zip(got, expected):
             self.assertAlmostEqual(g, e, delta=tol, msg="bound box %s, expected %s" % (got, expected))
+
+    def assertSameBox(self, got, expected, tol=BOX_TOL):
+        self.assertBox(got, (expected.XMin, expected.YMin, expected.ZMin, expected.XMax, expected.YMax, expected.ZMax),
+                       tol)
+
+    def assertMirrorImage(self, model, first, copy, normal):
+        """Part `copy` is part `first` mirrored about the plane through 0 with `normal`."""
+        mirrored = part_shape(model, first).mirror(App.Vector(0, 0, 0), App.Vector(*normal))
+        got = part_shape(model, copy)
+        self.assertSameVolume(got.Volume, mirrored.Volume)
+        self.assertSameBox(got.BoundBox, mirrored.BoundBox)
+        self.assertLess(got.cut(mirrored).Volume, VOLUME_RTOL * got.Volume, "%s is not %s mirrored" % (copy, first))
 
     def assertSameVolume(self, got, expected, rtol=VOLUME_RTOL):
         self.assertLess(abs(got - expected), rtol * expected, "volume %.6g, expected %.6g" % (got, expected))
@@ -329,6 +366,65 @@ class Links(FreeCADCase):
             parameters.assign(data, "parts[%d].extrusions[0].plane.rotation[0]" % (k + 1), 72 * k - 80)
         self.assertMatchesProgram(model, program.from_dict(data))
 
+    def test_a_mirrored_copy_mirrors_edits_of_the_first_profile(self):
+        prog = mirrored_arms()
+        model = self.build(prog)
+        self.assertMatchesProgram(model, prog)
+        self.assertMirrorImage(model, "arm_0", "arm_1", (1, 0, 0))
+        self.set_cell(model, "arm_0", "arm_0_e0_l0_c0_x", -180)  # the foot of the L grows inwards
+        self.set_cell(model, "arm_0", "arm_0_e0_l0_c1_x", -180)
+        self.set_cell(model, "arm_0", "arm_0_e0_ox", -10)  # and the arm moves 10 mm left
+        self.assertBox(part_shape(model, "arm_0").BoundBox, (-270, 0, 400, -190, 80, 425))
+        self.assertBox(part_shape(model, "arm_1").BoundBox, (190, 0, 400, 270, 80, 425))
+        self.assertMirrorImage(model, "arm_0", "arm_1", (1, 0, 0))
+
+    def test_chair_legs_mirror_a_wider_first_leg(self):
+        prog = load_example("chair")
+        model = self.build(prog)
+        self.set_cell(model, "leg_0", "leg_0_e0_l0_c0_x", 40)  # leg 0's right side moves 22.5 mm right
+        self.set_cell(model, "leg_0", "leg_0_e0_l0_c1_x", 40)
+        box = {k: part_shape(model, "leg_%d" % k).BoundBox for k in range(4)}
+        self.assertEqual((round(box[0].XMin, 6), round(box[0].XMax, 6)), (-197.5, -140))
+        self.assertEqual((round(box[1].XMin, 6), round(box[1].XMax, 6)), (140, 197.5))  # mirrored about x = 0
+        self.assertEqual((round(box[2].XMin, 6), round(box[2].XMax, 6)), (-197.5, -140))  # mirrored about y = 0
+        self.assertEqual((round(box[3].XMin, 6), round(box[3].XMax, 6)), (140, 197.5))
+        self.assertMirrorImage(model, "leg_0", "leg_1", (1, 0, 0))
+        self.assertMirrorImage(model, "leg_0", "leg_2", (0, 1, 0))
+
+    def test_office_chair_arms_stay_mirrored_when_the_first_turns(self):
+        prog = load_example("office_chair")
+        model = self.build(prog)
+        self.assertMirrorImage(model, "arm_0", "arm_1", (1, 0, 0))
+        yaw = prog.part("arm", 0).extrusions[0].plane.rotation[0]
+        self.set_cell(model, "arm_0", "arm_0_e0_yaw", yaw + 10)
+        self.set_cell(model, "arm_0", "arm_0_e0_d1", 20)
+        self.assertMirrorImage(model, "arm_0", "arm_1", (1, 0, 0))
+
+    def test_parts_of_one_label_are_linked_only_when_one_is_the_others_image(self):
+        prog = load_example("chair")
+        model = self.build(prog)
+        before = {k: part_shape(model, "stretcher_%d" % k).BoundBox for k in range(3)}
+        self.set_cell(model, "stretcher_0", "stretcher_0_e0_oy", 30)
+        after = {k: part_shape(model, "stretcher_%d" % k).BoundBox for k in range(3)}
+        self.assertAlmostEqual(after[0].YMin - before[0].YMin, 30, delta=1e-6)
+        self.assertAlmostEqual(after[1].YMin - before[1].YMin, 30, delta=1e-6)  # its mirror image follows
+        self.assertSameBox(after[2], before[2])  # the rear stretcher is no image of it: it stays
+        self.assertFalse(model.sheets["stretcher_2"].getContents("stretcher_2_e0_oy").startswith("="))
+
+    def test_a_zero_or_negative_scale_is_refused_and_undone_by_setting_it_back(self):
+        prog = load_example("chair")
+        model = self.build(prog)
+        before = builder.fused_shape(model).BoundBox
+        for bad in ("0", "-1"):
+            with self.subTest(scale=bad):
+                model.model_sheet.set("scale", bad)
+                self.doc.recompute()
+                self.assertIn("Invalid", model.model_sheet.State)
+                self.assertSameBox(builder.fused_shape(model).BoundBox, before)  # the model keeps its shape
+                self.set_cell(model, None, "scale", 1)
+                self.assertSameBox(builder.fused_shape(model).BoundBox, before)
+        self.assertMatchesProgram(model, prog)
+
     def test_scale_cell_scales_the_whole_model(self):
         prog = four_legs()
         model = self.build(prog)
@@ -341,25 +437,65 @@ class Links(FreeCADCase):
         self.assertSameVolume(after.Volume, 8 * before.Volume, 1e-9)
 
 
+def cut_away():
+    """A valid program no builder can make a solid of: its only cut removes the whole seat."""
+    return make_program([("seat", 0, [
+        extrusion(rect(0, 0, 100, 20)),
+        extrusion(rect(-10, -10, 110, 30), operation="cut", extent=("symmetric", 50.0))])])
+
+
+class SplitParts(FreeCADCase):
+    def test_a_top_split_by_its_slot_is_built_with_part_features(self):
+        prog = slotted_top()
+        model = self.build(prog)
+        self.assertFeaturesValid(model)
+        (result,) = model.part_bodies["top_0"]
+        self.assertEqual(result.TypeId, "Part::Cut")
+        self.assertEqual(len(result.Shape.Solids), 2)
+        self.assertIn("cannot hold", model.part_containers[0].Label2)
+        self.assertMatchesProgram(model, prog)
+        self.set_cell(model, "top_0", "top_0_e1_l0_c0_x", 40)  # the slot widens on one side
+        self.set_cell(model, "top_0", "top_0_e1_l0_c1_x", 40)
+        self.assertSameVolume(result.Shape.Volume, (1000 * 600 - 55 * 600) * 25)
+        self.set_cell(model, None, "scale", 2)
+        self.assertBox(result.Shape.BoundBox, (-1000, -600, 1400, 1000, 600, 1450))
+
+    def test_step_export_of_a_split_part_holds_both_pieces(self):
+        import tempfile
+
+        model = self.build(slotted_top())
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "top.step")
+            builder.export_step(model, path)
+            self.assertEqual(len(Part.read(path).Solids), 2)
+
+
 class Failures(FreeCADCase):
-    def test_a_pocket_that_splits_the_body_names_part_and_extrusion(self):
-        prog = make_program([("seat", 0, [
-            extrusion(rect(0, 0, 100, 20)),
-            extrusion(rect(40, -10, 60, 30), operation="cut", extent=("symmetric", 50.0))])])
+    def test_a_cut_that_removes_the_whole_part_names_part_and_extrusion(self):
         with self.assertRaises(builder.BuildError) as caught:
-            self.build(prog)
-        self.assertTrue(str(caught.exception).startswith("parts[0] (seat_0).extrusions[1]: Pocket failed"),
+            self.build(cut_away())
+        self.assertTrue(str(caught.exception).startswith("parts[0] (seat_0).extrusions[1]: the cut removes"),
                         str(caught.exception))
         self.assertEqual(self.doc.Objects, [], "a failed build must leave nothing behind")
 
     def test_inside_a_transaction_the_abort_removes_a_failed_build(self):
-        prog = make_program([("seat", 0, [
-            extrusion(rect(0, 0, 100, 20)),
-            extrusion(rect(40, -10, 60, 30), operation="cut", extent=("symmetric", 50.0))])])
+        # a failure after objects exist: the sketch's pad length is zero once scaled
+        prog = four_legs()
         self.doc.UndoMode = 1
         self.doc.openTransaction("Img2CAD test")
-        with self.assertRaises(builder.BuildError):
-            self.build(prog)
+        original = builder._fill_sheet
+
+        def zero_scale(sheet, title, cells):
+            original(sheet, title, cells)
+            if title == "model":
+                sheet.set(parameters.SCALE_ALIAS, "0")
+
+        builder._fill_sheet = zero_scale
+        try:
+            with self.assertRaises(builder.BuildError):
+                self.build(prog)
+        finally:
+            builder._fill_sheet = original
         self.assertNotEqual(self.doc.Objects, [])  # left for the caller's abort
         self.doc.abortTransaction()
         self.assertEqual(self.doc.Objects, [])
@@ -390,6 +526,26 @@ class Export(FreeCADCase):
             with self.assertRaises(Exception):
                 builder.export_step(model, os.path.join(d, "missing", "x.step"))
             self.assertEqual(os.listdir(d), ["legs.step"])
+
+    def test_step_export_shows_moved_parts_and_bodies_where_the_view_does(self):
+        import tempfile
+
+        model = self.build(four_legs())
+        seat = model.part_containers[0]
+        seat.Placement = App.Placement(App.Vector(0, 0, 100), App.Rotation())
+        model.part_bodies["leg_1"][0].Placement = App.Placement(App.Vector(0, 0, -50), App.Rotation(90, 0, 0))
+        self.doc.recompute()
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, "moved.step")
+            builder.export_step(model, path)
+            solids = Part.read(path).Solids
+        self.assertEqual(len(solids), 5)
+        wanted = sorted(tuple(round(v, 3) for v in (b.XMin, b.YMin, b.ZMin, b.XMax, b.YMax, b.ZMax))
+                        for b in (builder.placed_shape(body).BoundBox for body in model.bodies))
+        got = sorted(tuple(round(v, 3) for v in (s.BoundBox.XMin, s.BoundBox.YMin, s.BoundBox.ZMin, s.BoundBox.XMax,
+                                                  s.BoundBox.YMax, s.BoundBox.ZMax)) for s in solids)
+        self.assertEqual(got, wanted)
+        self.assertIn((-200.0, -160.0, 500.0, 200.0, 160.0, 530.0), got)  # the seat, 100 mm up
 
 
 class Examples(FreeCADCase):

@@ -1,0 +1,261 @@
+"""A document observer for Img2CAD models (registered by Init.py, so in the GUI and freecadcmd).
+
+- After a recompute that breaks a model, it says in the report view (and the status bar)
+  which part failed, why, and which of the cells that feed it changed since the model last
+  recomputed cleanly, instead of FreeCAD's bare "Recompute failed!"; the view keeps the
+  last valid shape until the cells are fixed, and it says that too.
+- When the spreadsheet of a part's first instance is deleted (with its part), the copies
+  that follow it keep their current numbers instead of breaking: their formulas become values.
+
+Imports nothing heavy: FreeCAD loads it at start-up.
+"""
+
+import json
+import re
+
+import FreeCAD
+
+from . import parameters, provenance
+
+REFERENCE = re.compile(r"\b(Params_[A-Za-z0-9_]+)\.([A-Za-z_][A-Za-z0-9_]*)")
+MAX_CELLS = 6  # cells named in one message
+
+
+class ModelWatcher:
+    """FreeCAD calls the slot methods; all state is per model, keyed by document and record name.
+    A clean recompute refreshes only the remembered values of the sheets it recomputed, so an
+    edit of one cell costs the watcher little even in a large model."""
+
+    def __init__(self):
+        self.failing = {}  # (document, record) -> names of its objects that failed at the last recompute
+        self.good_values = {}  # (document, record) -> {"Sheet.alias": value} at the last clean recompute
+        self.recomputed = set()  # (document, sheet) of the sheets the running recompute has evaluated
+
+    def slotRecomputedObject(self, obj):
+        if obj.TypeId == "Spreadsheet::Sheet":
+            self.recomputed.add((obj.Document.Name, obj.Name))
+
+    def slotRecomputedDocument(self, doc):
+        sheets = {s for d, s in self.recomputed if d == doc.Name}
+        self.recomputed = {k for k in self.recomputed if k[0] != doc.Name}
+        for record in provenance.records(doc):
+            message = self.check(record, sheets)
+            if message:
+                report(message)
+
+    def slotDeletedObject(self, obj):
+        doc = obj.Document
+        if obj.TypeId != "Spreadsheet::Sheet" or doc.Transacting or doc.Restoring:
+            return  # undo, redo and aborted builds put back or take away whole models
+        for record in provenance.records(doc):
+            if any(s is not None and s.Name == obj.Name for s in record.Sheets):
+                keep_values_of_copies(record, obj)
+
+    def slotDeletedDocument(self, doc):
+        for key in [k for k in self.failing if k[0] == doc.Name]:
+            self.failing.pop(key)
+            self.good_values.pop(key, None)
+
+    def check(self, record, sheets=None):
+        """The message about what newly failed in this model, or '' (also remembers the state).
+        `sheets`: the names of the sheets just recomputed (None: all). A model met for the first
+        time is only remembered: a failed build reports itself."""
+        key = (record.Document.Name, record.Name)
+        failed = failed_objects(record)
+        seen = key in self.failing
+        before = self.failing.get(key, set())
+        self.failing[key] = {o.Name for o in failed}
+        if not failed:
+            values = self.good_values.setdefault(key, {})
+            values.update(cell_values(record, None if not seen else sheets))
+            return ""
+        new = [o for o in failed if o.Name not in before]
+        if not seen or not new:
+            return ""
+        return describe(record, new, self.good_values.get(key, {}))
+
+
+def report(message):
+    """The whole message in the report view; its first failure in the status bar."""
+    FreeCAD.Console.PrintError(message + "\n")
+    if FreeCAD.GuiUp:
+        import FreeCADGui
+
+        lines = message.splitlines()
+        first = "Img2CAD: %s (see the report view)" % lines[1].strip() if len(lines) > 1 else lines[0]
+        FreeCADGui.getMainWindow().statusBar().showMessage(first, 30000)
+
+
+def failed_objects(record):
+    """The model's sheets and generated objects that failed, in build order."""
+    objects = [record.ModelSheet] + list(record.Sheets) + list(record.Generated)
+    return [o for o in objects if o is not None and ("Invalid" in o.State or "Error" in o.State)]
+
+
+def cell_values(record, sheets=None):
+    """{"Sheet.alias": number or text} of every bound cell and the scale (of `sheets` only, if given)."""
+    return {"%s.%s" % (sheet.Name, alias): _value(sheet, alias) for sheet, alias in bound_cells(record, sheets)}
+
+
+def bound_cells(record, sheets=None):
+    """(sheet, alias) of the model's scale and of every cell that holds a program number, under
+    the alias it has now (the user may have renamed it); deleted sheets left out, and with
+    `sheets` (names) only the cells of those."""
+    doc = record.Document
+    binding = _bindings(record)
+    out = []
+    if record.ModelSheet is not None and (sheets is None or record.ModelSheet.Name in sheets):
+        out.append((record.ModelSheet, binding.get("scale", "scale")))
+    for sheet_name, alias, address, _ in binding["cells"]:
+        if sheets is not None and sheet_name not in sheets:
+            continue
+        sheet = doc.getObject(sheet_name)
+        if sheet is not None and sheet.TypeId == "Spreadsheet::Sheet":
+            out.append((sheet, sheet.getAlias(address) or alias))
+    return out
+
+
+_parsed = {}  # (document, record) -> (Bindings text, its JSON): it never changes after a build
+
+
+def _bindings(record):
+    key, text = (record.Document.Name, record.Name), record.Bindings
+    if key not in _parsed or _parsed[key][0] != text:
+        _parsed[key] = (text, json.loads(text))
+    return _parsed[key][1]
+
+
+def describe(record, failed, good_values):
+    """What failed, why, and the cells behind it: one line per failing part."""
+    root = record.Document.getObject(record.Root)
+    lines = ["Img2CAD: the model %s did not recompute; the view keeps its last valid shape until this is "
+             "fixed (or undone):" % (root.Label if root is not None else record.Root)]
+    scale = _scale_problem(record)
+    if scale:
+        lines.append("  " + scale)
+    parts = _by_part(record, failed)
+    for part, objects in parts.items():
+        first = objects[0]
+        why = _reason(record, first)
+        cells = _cells_behind(record, objects)
+        changed = [c for c in cells if c in good_values and good_values[c] != _current(record, c)]
+        shown = changed or cells
+        named = ", ".join("%s = %s%s" % (c, _text(_current(record, c)),
+                                          " (was %s)" % _text(good_values[c]) if c in changed else "")
+                          for c in shown[:MAX_CELLS]) + (", ..." if len(shown) > MAX_CELLS else "")
+        lines.append("  %s: %s failed: %s%s" % (part, ", ".join(o.Label for o in objects), why,
+                                               "; %s: %s" % ("changed cells" if changed else "its cells", named)
+                                               if named else ""))
+    return "\n".join(lines)
+
+
+def keep_values_of_copies(record, sheet):
+    """Turn every formula of the model's other sheets that reads `sheet` into its current value."""
+    prefix = sheet.Name + "."
+    for other, alias in bound_cells(record):
+        if other.Name != sheet.Name and prefix in other.getContents(alias):
+            value = _value(other, alias)
+            if isinstance(value, float):
+                other.set(alias, parameters.number_text(value))
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _value(sheet, alias):
+    try:
+        value = sheet.get(alias)
+    except (ValueError, RuntimeError) as e:
+        return str(e)
+    value = getattr(value, "Value", value)
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else str(value)
+
+
+def _current(record, reference):
+    sheet_name, alias = reference.split(".", 1)
+    sheet = record.Document.getObject(sheet_name)
+    return _value(sheet, alias) if sheet is not None else "deleted"
+
+
+def _text(value):
+    if isinstance(value, float):
+        return "%g" % value
+    return value.splitlines()[0] if value else "''"
+
+
+def _scale_problem(record):
+    sheet = record.ModelSheet
+    scale = _value(sheet, _bindings(record).get("scale", "scale")) if sheet is not None else None
+    if isinstance(scale, float) and scale <= 0:
+        return "%s.scale is %g: the scale must be above 0 (every length is multiplied by it)" % (sheet.Name, scale)
+    return ""
+
+
+def _by_part(record, failed):
+    """{part name: its failing objects}, sheets and features alike, in build order."""
+    names = [p["label"] + "_%d" % p["instance"] for p in json.loads(record.Program)["parts"]]
+    layout = _bindings(record).get("parts")
+    owner = {}
+    if layout:
+        for name, entry in zip(names, layout):
+            owner[entry["sheet"]] = name
+            owner.update({n: name for n, _ in entry["features"]})
+    out = {}
+    for obj in failed:
+        if obj.Name == record.ModelSheet.Name and _scale_problem(record):
+            continue  # said on its own line
+        out.setdefault(owner.get(obj.Name, obj.Label), []).append(obj)
+    return out
+
+
+def _reason(record, obj):
+    text = obj.getStatusString().strip()
+    if obj.TypeId == "Spreadsheet::Sheet":
+        bad = [(a, _value(s, a)) for s, a in bound_cells(record) if s.Name == obj.Name]
+        bad = ["%s: %s" % (a, v) for a, v in bad if isinstance(v, str) and v.startswith("ERR")]
+        if bad:
+            text = "; ".join(b.splitlines()[0] for b in bad[:MAX_CELLS])
+    return " ".join(text.split())
+
+
+def _cells_behind(record, objects):
+    """"Sheet.alias" of every cell the objects' expressions read, and the cells those formulas read."""
+    found = []
+    for obj in objects:
+        expressions = [e for _, e in obj.ExpressionEngine] if obj.TypeId != "Spreadsheet::Sheet" else \
+            [s.getContents(a) for s, a in bound_cells(record) if s.Name == obj.Name]
+        for text in expressions:
+            for sheet_name, alias in REFERENCE.findall(text):
+                _add_with_sources(record, "%s.%s" % (sheet_name, alias), found)
+    return found
+
+
+def _add_with_sources(record, reference, found):
+    if reference in found:
+        return
+    found.append(reference)
+    sheet_name, alias = reference.split(".", 1)
+    sheet = record.Document.getObject(sheet_name)
+    if sheet is None or sheet.TypeId != "Spreadsheet::Sheet":
+        return
+    try:
+        content = sheet.getContents(alias)
+    except (ValueError, RuntimeError):
+        return
+    for source_sheet, source_alias in REFERENCE.findall(content) if content.startswith("=") else ():
+        _add_with_sources(record, "%s.%s" % (source_sheet, source_alias), found)
+    for own in re.findall(r"\b([a-z][a-z0-9_]*)\b", content[1:]) if content.startswith("=") else ():
+        if own != alias and sheet.getCellFromAlias(own):  # a cell of the same sheet (scale, a turn)
+            _add_with_sources(record, "%s.%s" % (sheet_name, own), found)
+
+
+watcher = None
+
+
+def watch():
+    """Register the observer once per FreeCAD session."""
+    global watcher
+    if watcher is None:
+        watcher = ModelWatcher()
+        FreeCAD.addDocumentObserver(watcher)
+    return watcher
