@@ -102,7 +102,7 @@ def test_malformed_program_fails_fast_with_file_and_field(tmp_path):
 
 
 def test_build_failure_is_reported_although_freecadcmd_exits_0(tmp_path):
-    # A valid program PartDesign cannot build (the cut splits the slab in two), run through a
+    # A valid program FreeCAD cannot build (the cut removes the whole slab), run through a
     # freecadcmd wrapper that always exits 0; and a "freecadcmd" that does nothing at all.
     data = json.loads(open(os.path.join(EXAMPLES, "chair" + program.SUFFIX)).read())
     box = lambda w, d: {"start": [-w, -d], "curves": [{"type": "line", "end": e} for e in
@@ -110,10 +110,10 @@ def test_build_failure_is_reported_although_freecadcmd_exits_0(tmp_path):
     data["parts"] = [{"label": "seat", "instance": 0, "extrusions": [
         {"plane": {"origin": [0, 0, 430], "rotation": [0, 0, 0]}, "profile": {"outer": box(300, 300)},
          "extent": {"type": "one_sided", "distance": 30}, "operation": "new"},
-        {"plane": {"origin": [0, 0, 420], "rotation": [0, 0, 0]}, "profile": {"outer": box(10, 400)},
+        {"plane": {"origin": [0, 0, 420], "rotation": [0, 0, 0]}, "profile": {"outer": box(400, 400)},
          "extent": {"type": "one_sided", "distance": 50}, "operation": "cut"}]}]
-    split = tmp_path / "split.img2cad.json"
-    split.write_text(json.dumps(data))
+    emptied = tmp_path / "emptied.img2cad.json"
+    emptied.write_text(json.dumps(data))
     liar = tmp_path / "liar.sh"
     liar.write_text('#!/bin/sh\n"%s" "$@"\nexit 0\n' % FREECADCMD)
     idle = tmp_path / "idle.sh"
@@ -122,10 +122,10 @@ def test_build_failure_is_reported_although_freecadcmd_exits_0(tmp_path):
         script.chmod(0o755)
     out = tmp_path / "out"
 
-    run = fcstd(str(split), "--out", str(out), "--freecadcmd", str(liar))
+    run = fcstd(str(emptied), "--out", str(out), "--freecadcmd", str(liar))
     assert run.returncode == 1
     (line,) = run.stderr.splitlines()
-    assert line.startswith("error: %s: " % split) and "seat_0" in line, line
+    assert line.startswith("error: %s: " % emptied) and "seat_0" in line, line
     assert os.listdir(out) == []
 
     run = fcstd(os.path.join(EXAMPLES, "chair" + program.SUFFIX), "--out", str(out), "--freecadcmd", str(idle))

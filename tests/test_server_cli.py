@@ -3,8 +3,10 @@ record, health and build over the socket, clean shutdown; and the known-dimensio
 
 import json
 import os
+import shutil
 import subprocess
 import sys
+import zipfile
 
 import pytest
 
@@ -113,8 +115,11 @@ def test_convert_writes_a_report_skips_finished_images_and_fails_on_any_error(tm
     try:
         out = tmp_path / "out"
         out.mkdir()
-        for name in ("table.FCStd", "table.img2cad.json"):  # converted by an earlier run
-            (out / name).write_text("x")
+        # converted by an earlier run: a real program, an FCStd archive with its Document.xml, a STEP
+        shutil.copy(os.path.join(EXAMPLES, "pedestal_table.img2cad.json"), out / "table.img2cad.json")
+        with zipfile.ZipFile(out / "table.FCStd", "w") as archive:
+            archive.writestr("Document.xml", "<Document/>")
+        (out / "table.step").write_text("ISO-10303-21;\n")
         done = run_cli(env, "convert", *(os.path.join(PHOTOS, n) for n in ("broken.jpg", "chair.jpg", "table.jpg")),
                        "--out", str(out), "--server", first["address"], "--token-file", first["token_file"])
         assert done.returncode == 1
@@ -124,7 +129,7 @@ def test_convert_writes_a_report_skips_finished_images_and_fails_on_any_error(tm
         assert rows["broken.jpg"]["status"] == "failed" and "truncated" in rows["broken.jpg"]["error"]
         assert rows["chair.jpg"]["status"] == "failed" and "absent.safetensors" in rows["chair.jpg"]["error"]
         assert rows["table.jpg"]["status"] == "skipped (done earlier)"
-        assert sorted(os.listdir(out)) == ["report.csv", "table.FCStd", "table.img2cad.json"]
+        assert sorted(os.listdir(out)) == ["report.csv", "table.FCStd", "table.img2cad.json", "table.step"]
     finally:
         process.terminate()
         process.wait(timeout=30)

@@ -2,11 +2,25 @@
 so `img2cad validate` does not pay for importing CadQuery or torch.
 
 Every command exits non-zero with one line per failed input on stderr and writes
-nothing partial.
+nothing partial, also when stopped: SIGTERM and SIGHUP are raised as Terminated, like
+Ctrl-C's KeyboardInterrupt, so every `finally` runs (children killed, staging folders removed).
 """
 
 import argparse
+import signal
 import sys
+
+
+class Terminated(KeyboardInterrupt):
+    """The command was asked to stop by a signal other than Ctrl-C."""
+
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated(signum)
 
 
 def _validate(args):
@@ -164,8 +178,13 @@ def parser():
 
 def main(argv=None):
     args = parser().parse_args(argv)
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, _raise_terminated)
     try:
         code = args.run(args)
+    except Terminated as e:
+        print("error: stopped by %s" % e, file=sys.stderr)
+        code = 128 + e.signum
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         code = 130

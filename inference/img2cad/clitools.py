@@ -1,14 +1,29 @@
-"""What every `img2cad` subcommand does the same way: report bad inputs in one line on
-stderr, create the output folder, show a progress line, and (with --ray) farm tasks out to a
-Ray cluster."""
+"""What every `img2cad` subcommand does the same way: read the programs a user names, report
+bad inputs in one line on stderr, create the output folder, start children that die with the
+command, show a progress line, and (with --ray) farm tasks out to a Ray cluster."""
 
+import ctypes
 import logging
 import os
+import signal
 import socket
 import sys
 import time
 
-from freecad_img2cad import program
+from freecad_img2cad import files, program
+
+
+def load_program(path):
+    """The validated program in the file at `path`, read as files.read_user_file allows (a
+    FIFO, a device or a folder is refused, not read); every error starts with the file name."""
+    try:
+        return program.loads(files.read_user_file(path, program.MAX_FILE_BYTES), source=str(path))
+    except files.UnreadableFile as e:
+        raise program.ProgramError(str(path), e.reason) from None
+    except program.ProgramError as e:
+        if e.path.startswith(str(path)):
+            raise
+        raise program.ProgramError("%s: %s" % (path, e.path), e.reason) from None
 
 
 def load_programs(paths):
@@ -16,7 +31,7 @@ def load_programs(paths):
     loaded = []
     for path in paths:
         try:
-            loaded.append((path, program.load(path)))  # its errors start with the file name
+            loaded.append((path, load_program(path)))
         except program.ProgramError as e:
             print("error: %s" % e, file=sys.stderr)
     return loaded
@@ -30,6 +45,40 @@ def make_output_dir(path):
         print("error: %s: cannot create the output folder (%s)" % (path, e.strerror or e), file=sys.stderr)
         return False
     return True
+
+
+# ----------------------------------------------------------------------------- children
+
+PR_SET_PDEATHSIG = 1
+# Looked up now, in the parent: the child between fork and exec must not load anything.
+_PRCTL = getattr(ctypes.CDLL(None, use_errno=True), "prctl", None) if sys.platform.startswith("linux") else None
+
+
+def child_options():
+    """Popen keyword arguments for a child that must not outlive this process: its own session,
+    so the whole group can be killed at once, and (Linux) SIGKILL from the kernel when the thread
+    that started it ends, which covers this process being killed outright. Every caller starts
+    its children from the main thread or from the server's worker thread, which lives as long as
+    the server."""
+    if _PRCTL is None:
+        return {"start_new_session": True}
+    parent, sigkill = os.getpid(), ctypes.c_ulong(signal.SIGKILL)
+
+    def die_with_parent():
+        _PRCTL(PR_SET_PDEATHSIG, sigkill)
+        if os.getppid() != parent:  # the parent died before the death signal was armed
+            os._exit(1)
+
+    return {"start_new_session": True, "preexec_fn": die_with_parent}
+
+
+def kill_group(process):
+    """SIGKILL `process` and everything it started in its session (see child_options), then reap it."""
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    process.wait()
 
 
 class Progress:

@@ -4,27 +4,27 @@ Programs are validated here first, so a malformed file fails in milliseconds wit
 that is wrong; the valid ones go to one freecadcmd run of `freecad_img2cad.batch`. Its exit
 code is not trusted (freecadcmd returns 0 after an uncaught exception): a program counts as
 built only when the batch wrote an ok result line for it and both files are really there.
+FreeCADCmd dies with this command (see clitools.child_options): on a time-out, Ctrl-C or
+SIGTERM its whole process group is killed and the staging folder removed.
 """
 
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
-import zipfile
 
 import freecad_img2cad
+from freecad_img2cad import files
 
-from .clitools import load_programs
+from .clitools import child_options, kill_group, load_programs
 
 # Where freecad_img2cad lives; freecadcmd imports it from here and then forgets the folder,
 # so FreeCAD's Python never sees anything else that may sit beside it (a venv's site-packages).
 PACKAGE_PARENT = os.path.dirname(os.path.dirname(os.path.abspath(freecad_img2cad.__file__)))
 BOOTSTRAP = ("import sys; sys.path.insert(0, %r); from freecad_img2cad import batch; "
              "sys.path.remove(%r); batch.main()")
-STEP_MAGIC = b"ISO-10303-21"
 LOG_TAIL_LINES = 5
 
 
@@ -98,15 +98,16 @@ def _run(exe, env, timeout):
     with tempfile.TemporaryFile() as err:
         try:
             proc = subprocess.Popen([exe, "-c", code_text], env=env, stdin=subprocess.DEVNULL,
-                                    stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+                                    stdout=subprocess.DEVNULL, stderr=err, **child_options())
         except OSError as e:
             return -1, "cannot start %s (%s)" % (exe, e.strerror or e)
         try:
             code = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
             code = None
+        finally:
+            if proc.returncode is None:  # timed out, or Ctrl-C / SIGTERM: it must not go on without us
+                kill_group(proc)
         err.seek(0)
         lines = [ln for ln in err.read().decode("utf-8", "replace").splitlines() if ln.strip()]
     return code, " | ".join(lines[-LOG_TAIL_LINES:])
@@ -135,19 +136,11 @@ def check_result(path, record, problem):
     if not record.get("ok"):
         return record.get("error") or "%s: failed without a message" % path
     fcstd, step = record.get("fcstd"), record.get("step")
-    if not (isinstance(fcstd, str) and zipfile.is_zipfile(fcstd)):
+    if not (isinstance(fcstd, str) and files.is_fcstd(fcstd)):
         return "%s: FreeCADCmd reported success but %s is missing or not an FCStd archive" % (path, fcstd)
-    if not (isinstance(step, str) and _starts_with(step, STEP_MAGIC)):
+    if not (isinstance(step, str) and files.is_step(step)):
         return "%s: FreeCADCmd reported success but %s is missing or not a STEP file" % (path, step)
     return None
-
-
-def _starts_with(path, magic):
-    try:
-        with open(path, "rb") as f:
-            return f.read(len(magic)) == magic
-    except OSError:
-        return False
 
 
 def describe(path, record):

@@ -6,7 +6,9 @@ interpreter, so the parent never builds. A `Worker` keeps one warm child
 line at a time; the parent kills it when a build runs out of time or dies, and
 starts a fresh one for the next request. The child writes every output into a
 staging folder inside the target folder plus a reply file; the parent moves the
-outputs into place only when the whole build worked.
+outputs into place only when the whole build worked. The child dies with the parent (see
+clitools.child_options), and an interrupted build (Ctrl-C, SIGTERM) kills it and removes the
+staging folder.
 """
 
 import json
@@ -20,6 +22,8 @@ import tempfile
 import time
 
 from freecad_img2cad import program
+
+from .clitools import child_options, kill_group
 
 FORMATS = ("stl", "step", "obj", "glb", "png")
 REPLY = "reply.json"
@@ -80,7 +84,7 @@ class Worker:
     def _start(self):
         self.log = tempfile.TemporaryFile()
         self.child = subprocess.Popen(self.command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
-                                      start_new_session=True)
+                                      **child_options())
         self._wait_line(START_TIMEOUT, "the build process did not start within %g s" % START_TIMEOUT)
 
     def _wait_line(self, timeout, timeout_message):
@@ -111,11 +115,7 @@ class Worker:
         raise BuildError("", "build process exited with code %d: %s" % (code, last[0]))
 
     def _kill(self):
-        try:
-            os.killpg(self.child.pid, signal.SIGKILL)  # its own session: nothing else is in the group
-        except ProcessLookupError:
-            pass
-        self.child.wait()
+        kill_group(self.child)
         for stream in (self.child.stdin, self.child.stdout):
             try:
                 stream.close()

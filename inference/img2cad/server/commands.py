@@ -5,8 +5,10 @@ serve: the server in the foreground; its first stdout line is
 predict: photos -> DIR/<stem>.img2cad.json, .stl, .step and DIR/summary.json, through a
   running server (found in the runtime folder) or one started for the run.
 convert: photos -> DIR/<stem>.FCStd, .step, .img2cad.json and .overlay.png (the photo beside
-  the result) through the server and FreeCADCmd, with DIR/report.csv; images whose FCStd and
-  program already exist are skipped (resumable).
+  the result) through the server and FreeCADCmd, with DIR/report.csv; images whose FCStd, STEP
+  and program are already there, and are what they claim to be, are skipped (resumable).
+Each photo is checked here first (a regular file within the server's size limit), so a local
+user learns exactly what is wrong with it; the server refuses the same files with one message.
 """
 
 import csv
@@ -23,7 +25,7 @@ from freecad_img2cad import files, program
 
 from .. import clitools, freecad_runner
 from .. import pipeline as core
-from . import auth, client, kernel_worker, pipeline, service
+from . import auth, client, images, kernel_worker, pipeline, service
 
 REPORT_COLUMNS = ("image", "status", "seconds", "parts", "category", "source", "fit_iou", "fcstd", "step", "program",
                   "error")
@@ -41,6 +43,9 @@ def serve(args):
     if args.threads < 1:
         print("error: --threads must be at least 1", file=sys.stderr)
         return 2
+    warning = auth.remote_warning(args.host) if not args.unix else None
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
     models = pipeline.Models(pipeline.predictor_loader(args.structure_model),
                              pipeline.assembler_loader(args.assembler_model), core.default_encoder, core.default_library)
     kernel = kernel_worker.KernelWorker()
@@ -110,7 +115,7 @@ def _progress(image):
     return show
 
 
-def _predict_all(args, images, out, formats=("stl", "step")):
+def _predict_all(args, photos, out, formats=("stl", "step")):
     """Predict every image into `out`; returns the summary records (one per image)."""
     try:
         connection, started = client.open_server(args.server, args.token_file)
@@ -119,9 +124,9 @@ def _predict_all(args, images, out, formats=("stl", "step")):
         return None
     records = []
     try:
-        for number, image in enumerate(images, 1):
+        for number, image in enumerate(photos, 1):
             mark = time.monotonic()
-            print("[%d/%d] %s" % (number, len(images), image), file=sys.stderr, flush=True)
+            print("[%d/%d] %s" % (number, len(photos), image), file=sys.stderr, flush=True)
             try:
                 reply, written = client.predict_to_files(connection, image, _options(args), out, formats,
                                                            _progress(image))
@@ -153,22 +158,28 @@ def _since(mark):
 
 
 def _checked_inputs(args):
-    stems, images = {}, []
+    """The images that can be sent: readable regular files with output names of their own."""
+    stems, accepted = {}, []
     for image in args.images:
         stem = program.stem(image)
+        try:
+            files.check_user_file(image, images.MAX_FILE_BYTES)
+        except files.UnreadableFile as e:
+            print("error: %s" % e, file=sys.stderr)
+            continue
         if stem in stems:
             print("error: %s: same output name %r as %s; rename one of them" % (image, stem, stems[stem]), file=sys.stderr)
             continue
         stems[stem] = image
-        images.append(image)
-    return images
+        accepted.append(image)
+    return accepted
 
 
 def predict(args):
     if not clitools.make_output_dir(args.out):
         return 1
-    images = _checked_inputs(args)
-    records = _predict_all(args, images, args.out) if images else []
+    photos = _checked_inputs(args)
+    records = _predict_all(args, photos, args.out) if photos else []
     if records is None:
         return 1
     for record in records:
@@ -192,9 +203,9 @@ def convert(args):
         return 2
     if not clitools.make_output_dir(args.out):
         return 1
-    images = _checked_inputs(args)
-    done = [i for i in images if _converted(args.out, i)]
-    todo = [i for i in images if i not in done]
+    photos = _checked_inputs(args)
+    done = [i for i in photos if _converted(args.out, i)]
+    todo = [i for i in photos if i not in done]
     for image in done:
         print("%s: already converted, skipped" % image, file=sys.stderr)
     # FreeCAD writes the STEP; the picture of the photo beside the result is for the user
@@ -231,8 +242,14 @@ def convert(args):
 
 
 def _converted(out, image):
-    stem = program.stem(image)
-    return all(os.path.exists(os.path.join(out, stem + s)) for s in (".FCStd", program.SUFFIX))
+    """True if OUT holds this image's FCStd, STEP and program, each what it claims to be (an
+    earlier run's damaged or foreign file is converted again)."""
+    stem = os.path.join(out, program.stem(image))
+    try:
+        clitools.load_program(stem + program.SUFFIX)
+    except program.ProgramError:
+        return False
+    return files.is_fcstd(stem + ".FCStd") and files.is_step(stem + ".step")
 
 
 def _row(image, status, out, seconds="", record=None, error=""):

@@ -1,6 +1,9 @@
 """Guarded image decoding: whatever arrives (a path or bytes) is either a sane RGB picture
 or an ImageError naming the source and the reason.
 
+A path is read as freecad_img2cad.files allows (a regular file of at most MAX_FILE_BYTES,
+opened non-blocking, read within a deadline); every refusal gives a client the same message,
+so the server's answers do not reveal whether some path exists, what it is or how large.
 Checked before any pixel is decoded: the byte size, the format (only common photo formats)
 and the pixel count from the header, so a decompression bomb is refused without being
 expanded. A truncated file fails instead of coming back half grey. EXIF orientation is
@@ -8,16 +11,19 @@ applied, so a phone photo taken upright arrives upright. Transparency is kept as
 """
 
 import io
-import os
 
 import numpy as np
 from PIL import Image, ImageOps, UnidentifiedImageError
+
+from freecad_img2cad import files
 
 MAX_FILE_BYTES = 40 * 1024 * 1024
 MAX_PIXELS = 40_000_000  # a 40-megapixel photo
 MAX_SIDE = 16384
 MIN_SIDE = 16
 FORMATS = ("JPEG", "PNG", "WEBP", "BMP", "TIFF", "MPO")
+REFUSED = ("%%s: cannot read: the server reads only regular files of at most %d MiB that it may open"
+           % (MAX_FILE_BYTES // (1024 * 1024)))
 
 
 class ImageError(ValueError):
@@ -58,13 +64,9 @@ def _read(source, name):
             raise ImageError("%s: %d bytes is more than the limit of %d" % (name, len(source), MAX_FILE_BYTES))
         return bytes(source)
     try:
-        size = os.path.getsize(source)
-        if size > MAX_FILE_BYTES:
-            raise ImageError("%s: %d bytes is more than the limit of %d" % (name, size, MAX_FILE_BYTES))
-        with open(source, "rb") as f:
-            return f.read(MAX_FILE_BYTES + 1)
-    except OSError as e:
-        raise ImageError("%s: cannot read (%s)" % (name, e.strerror or e)) from None
+        return files.read_user_file(source, MAX_FILE_BYTES)
+    except files.UnreadableFile:
+        raise ImageError(REFUSED % name) from None
 
 
 def _rgb_and_alpha(image):

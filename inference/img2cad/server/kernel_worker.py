@@ -3,7 +3,8 @@
 OCCT can hang or crash on degenerate geometry, so the server never builds in its own
 process. Starting a fresh interpreter per build (img2cad.sandbox) costs seconds of imports;
 this child imports CadQuery once and serves builds one after another. When a build runs past
-its time limit or its request is cancelled, the child is killed and a new one started.
+its time limit or its request is cancelled, the child is killed and a new one started. It
+dies with the server, even one killed outright (see clitools.child_options).
 """
 
 import collections
@@ -20,6 +21,7 @@ from multiprocessing.connection import Connection
 
 from freecad_img2cad import program
 
+from ..clitools import child_options, kill_group
 from .protocol import BAD_INPUT, TIME_LIMIT, RpcError
 
 POLL_S = 0.05
@@ -43,7 +45,7 @@ class KernelWorker:
         if self._process is None or self._process.poll() is not None:
             self.stop()
             self._process = subprocess.Popen([sys.executable, "-m", "img2cad.server.kernel_worker"],
-                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, start_new_session=True)
+                                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, **child_options())
             self._to_child = Connection(os.dup(self._process.stdin.fileno()), readable=False)
             self._from_child = Connection(os.dup(self._process.stdout.fileno()), writable=False)
             self._process.stdin.close()
@@ -99,8 +101,7 @@ class KernelWorker:
     def stop(self):
         if self._process is not None:
             if self._process.poll() is None:
-                self._process.kill()
-            self._process.wait()
+                kill_group(self._process)
             self._to_child.close()
             self._from_child.close()
         self._process = self._to_child = self._from_child = None

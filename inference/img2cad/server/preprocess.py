@@ -142,11 +142,22 @@ def square_box(mask):
 
 
 def crop(image, box, side, interpolation):
-    """The square `box` of `image` (edge pixels repeated where it leaves the image) at side x side."""
+    """The square `box` of `image` (edge pixels repeated where it leaves the image) at side x side.
+
+    Only the part of the box inside the image is resized; the repeated edges are added after, at
+    the output's size, so a thin strip of a photo (whose box reaches far outside it) costs no
+    more memory than the output."""
     x0, y0, x1, y1 = box
     h, w = image.shape[:2]
-    pad = max(0, -x0, -y0, x1 - w, y1 - h)
-    if pad:
-        image = cv2.copyMakeBorder(image, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-    region = image[y0 + pad:y1 + pad, x0 + pad:x1 + pad]
-    return cv2.resize(region, (side, side), interpolation=interpolation)
+    inside = image[max(0, y0):min(h, y1), max(0, x0):min(w, x1)]
+    left, right = _span(max(0, x0) - x0, min(w, x1) - x0, x1 - x0, side)
+    top, bottom = _span(max(0, y0) - y0, min(h, y1) - y0, y1 - y0, side)
+    resized = cv2.resize(inside, (right - left, bottom - top), interpolation=interpolation)
+    return cv2.copyMakeBorder(resized, top, side - bottom, left, side - right, cv2.BORDER_REPLICATE)
+
+
+def _span(start, end, length, side):
+    """(first, last) output pixel of the stretch [start, end) of a box `length` long drawn `side`
+    pixels wide: at least one pixel, inside the output."""
+    first = min(side - 1, int(round(start * side / length)))
+    return first, max(first + 1, min(side, int(round(end * side / length))))
