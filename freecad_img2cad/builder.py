@@ -18,17 +18,18 @@ import json
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import FreeCAD as App
 import Part
 import Sketcher
 
-from . import files, palette, parameters, planar, program, provenance
+from . import attachments, files, palette, parameters, planar, program, provenance
 
 MIN_OVERLAP = 1e-6  # mm^3: solids sharing less volume do not overlap
 VOLUME_RTOL = 1e-5  # a checked union may differ this much (relative) from |a| + |b| - |a & b|
 FUZZY = 1e-6  # fuzzy-boolean tolerance, relative to the operands' size, for the last retry
+FORMULA_COLOUR = (0.88, 0.92, 1.0)  # background of the cells that follow other cells
 PART_FEATURES_NOTE = ("built from Part workbench features: the cut %s splits it into pieces, "
                       "which one PartDesign Body cannot hold in FreeCAD 0.20")
 
@@ -342,6 +343,7 @@ class _Builder:
     def run(self):
         doc, prog = self.doc, self.prog
         self.progress(0.0, "creating the model tree")
+        self.contacts = contacts_of(prog)
         self.root = self._add("App::DocumentObjectGroup", "Img2CAD_" + prog.category)
         self.model_sheet = self._add("Spreadsheet::Sheet", parameters.MODEL_SHEET, self.root)
         self.containers = [self._add("App::Part", p.name, self.root) for p in prog.parts]
@@ -351,12 +353,13 @@ class _Builder:
                        for c, s in zip(self.containers, sheets)]
         try:
             self.plan = parameters.plan(prog, {p.name: s.Name for p, s in zip(prog.parts, sheets)},
-                                        self.model_sheet.Name)
+                                        self.model_sheet.Name, contacts=self.contacts)
         except ValueError as e:
             raise BuildError(str(e)) from None
         _fill_sheet(self.model_sheet, "model", self.plan.model_cells)
         for part_sheet, sheet in zip(self.plan.parts, sheets):
             _fill_sheet(sheet, part_sheet.part, part_sheet.cells)
+        self._bind_moves()
         for i, part in enumerate(prog.parts):
             self.progress(0.05 + 0.6 * i / len(prog.parts), "building %s" % part.name)
             self._part(i, part)
@@ -367,6 +370,15 @@ class _Builder:
         self._style()
         self.progress(1.0, "done")
         return model_of(record)
+
+    def _bind_moves(self):
+        """Each attached part's App::Part follows what carries it; contacts left free are reported."""
+        for i, container in enumerate(self.containers):
+            expression = self.plan.shift(i)
+            if expression:
+                container.setExpression("Placement", expression)
+        for reason in self.plan.unbound:
+            App.Console.PrintMessage("Img2CAD: contact not kept by a formula: %s\n" % reason)
 
     def _add(self, kind, name, parent=None):
         obj = self.doc.addObject(kind, name)
@@ -469,7 +481,7 @@ class _Builder:
         record = provenance.create(self.doc)
         record.Label = "Img2CAD_provenance"
         self.root.addObject(record)
-        record.Program = program.dumps(self.prog)
+        record.Program = program.dumps(replace(self.prog, attachments=tuple(self.contacts)))
         record.Bindings = json.dumps({"model_sheet": self.model_sheet.Name, "scale": parameters.SCALE_ALIAS,
                                       "cells": self.plan.bindings(), "parts": self.layout})
         record.Root = self.root.Name
@@ -524,14 +536,26 @@ def _failed(obj):
     return "Invalid" in obj.State or "Error" in obj.State
 
 
+def contacts_of(prog):
+    """The program's attachments, or those its geometry shows when it states none."""
+    return prog.attachments if getattr(prog, "attachments", None) else attachments.derive(prog)
+
+
 def _fill_sheet(sheet, title, cells):
-    """Column A a readable label, column B the value or link formula under its alias."""
+    """Column A a readable label, column B the value or formula under its alias, column C what a
+    formula follows (its cell tinted)."""
     sheet.set("A1", "parameter (%s)" % title)
     sheet.set("B1", "value")
+    sheet.set("C1", "follows")
     sheet.setColumnWidth("A", 320)
+    sheet.setColumnWidth("C", 220)
     for cell in cells:
         sheet.set("A%d" % cell.row, cell.label)
         sheet.set(cell.address, cell.content)
+        if cell.note:
+            sheet.set("C%d" % cell.row, cell.note)
+        if cell.formula:
+            sheet.setBackground(cell.address, FORMULA_COLOUR)
         try:
             sheet.setAlias(cell.address, cell.alias)
         except ValueError as e:

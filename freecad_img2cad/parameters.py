@@ -28,7 +28,7 @@ import re
 from dataclasses import dataclass, replace
 from typing import Optional
 
-from . import program
+from . import attachments, program
 
 MODEL_SHEET = "Params_model"
 SCALE_ALIAS = "scale"
@@ -64,6 +64,7 @@ class Cell:
     paths: tuple  # program-dict fields this cell sets on read-back (empty for helper cells)
     formula: Optional[str] = None  # "=..." when the cell is linked to another part's cell
     row: int = 0
+    note: str = ""  # column C: why the cell is a formula ("follows leg_0", "spans leg_0 to leg_2")
 
     @property
     def content(self):
@@ -100,12 +101,22 @@ class PartSheet:
 class Plan:
     model_sheet: str
     parts: tuple  # PartSheet, aligned with program.parts
+    shifts: tuple = ()  # per part: (x, y, z) expressions of its move in program mm, or None when it stays
+    unbound: tuple = ()  # the attachments no formula keeps, and why
 
     @property
     def model_cells(self):
         return (Cell(SCALE_ALIAS, "scale (multiplies every length; must be above 0)", 1.0, (), row=FIRST_ROW),
                 Cell(GUARDED_SCALE_ALIAS, "scale used by the sketches and extrusions (an error unless scale > 0)",
                      1.0, (), formula="=%s > 0 ? %s : 1 / 0" % (SCALE_ALIAS, SCALE_ALIAS), row=FIRST_ROW + 1))
+
+    def shift(self, part_index):
+        """The placement expression that moves a part's App::Part to keep its contacts, or None."""
+        move = self.shifts[part_index] if self.shifts else None
+        if move is None:
+            return None
+        scaled = "; ".join("(%s) * %s.%s" % (m, self.model_sheet, GUARDED_SCALE_ALIAS) for m in move)
+        return "create(<<placement>>; create(<<vector>>; %s); create(<<rotation>>; 0; 0; 0))" % scaled
 
     def ref(self, part_index, alias):
         return "%s.%s" % (self.parts[part_index].sheet, alias)
@@ -149,30 +160,60 @@ def sheet_name(part_name):
     return SHEET_PREFIX + part_name
 
 
-def plan(prog, sheet_names=None, model_sheet=MODEL_SHEET, tol=LINK_TOL):
+def plan(prog, sheet_names=None, model_sheet=MODEL_SHEET, tol=LINK_TOL, contacts=None):
     """The cells of every part, copies linked to their first instance (see `links`).
 
     `sheet_names` maps part names to the spreadsheet object names FreeCAD gave
-    (it renames on clashes); missing entries default to ``Params_<part>``.
+    (it renames on clashes); missing entries default to ``Params_<part>``. `contacts`, a
+    list of attachments (attachments.derive), adds the formulas that keep them.
     """
     sheet_names = sheet_names or {}
     sheets = [sheet_names.get(p.name, sheet_name(p.name)) for p in prog.parts]
     own = [_part_cells(i, p) for i, p in enumerate(prog.parts)]
     cells_by_part = {i: (sheets[i], extrusions) for i, (_, extrusions) in enumerate(own)}
     linked = links(prog, cells_by_part, tol)
+    kept = _Contacts(prog, sheets, [e for _, e in own], linked, contacts or ())
+    kept.spans()
+    kept.flatten()
+    shifts = tuple(_shift_texts(kept, i, sheets[i]) for i in range(len(prog.parts)))
     parts = []
     for i, (part, (cells, extrusions)) in enumerate(zip(prog.parts, own)):
         master = None
         if i in linked:
             master = prog.parts[linked[i].master]
             cells = _linked(cells, linked[i], part, master)
+        cells = [_kept(c, i, kept) for c in cells]
         cells = tuple(replace(c, row=FIRST_ROW + k) for k, c in enumerate(cells))
         parts.append(PartSheet(part.name, sheets[i], cells, extrusions, master.name if master else None))
     aliases = [c.alias for p in parts for c in p.cells]
     bad = [a for a in aliases if not is_safe_alias(a)]
     if bad:
         raise ValueError("planned aliases FreeCAD would reject: %s" % ", ".join(bad[:5]))
-    return Plan(model_sheet, tuple(parts))
+    return Plan(model_sheet, tuple(parts), shifts, tuple(kept.unbound))
+
+
+def _kept(cell, i, kept):
+    """The cell with the formula a contact gives it, and the note saying so."""
+    key = (i, cell.alias)
+    if key in kept.formulas:
+        return replace(cell, formula=kept.formulas[key], note=kept.notes[key])
+    return cell
+
+
+def _shift_texts(kept, i, sheet):
+    """(x, y, z) texts of part i's move, or None when it does not move; a turned copy turns its first's move."""
+    link = kept.linked.get(i)
+    if link is not None and link.turn is not None:
+        mx, my, mz = (kept.shift(link.master, axis) for axis in range(3))
+        if mx.is_zero and my.is_zero:
+            move = ("0", "0", mz.text())
+        else:
+            turn = _ref(sheet, "%s_turn" % kept.prog.parts[i].name)
+            move = ("(%s) * cos(%s) - (%s) * sin(%s)" % (mx.text(), turn, my.text(), turn),
+                    "(%s) * sin(%s) + (%s) * cos(%s)" % (mx.text(), turn, my.text(), turn), mz.text())
+    else:
+        move = tuple((kept.shift(i, axis) or Sum()).text() for axis in range(3))
+    return None if all(m == "0" for m in move) else move
 
 
 # ----------------------------------------------------------------------------- cells of one part
@@ -270,6 +311,7 @@ class Link:
     formulas: dict  # copy alias -> "=..." formula
     turn: Optional[float] = None
     shifted: int = 0  # how many world axes the copy is moved along (unlinked origin cells)
+    signs: tuple = (1, 1, 1)  # the world axis signs of a mirrored copy's map
 
 
 def links(prog, cells, tol=LINK_TOL):
@@ -348,7 +390,7 @@ def _mirrored(m, master, copy, mcells, ccells, signs, planes, tol):
         if follows is None:
             return None
         formulas.update({alias: _follow(sheet, *rest) for alias, rest in follows.items()})
-    return Link(m, formulas, shifted=sum(moved))
+    return Link(m, formulas, shifted=sum(moved), signs=tuple(signs))
 
 
 def _flipped(em, ec, me, ce, signs, tol):
@@ -550,7 +592,9 @@ def _turn_formulas(master_sheet, ma, ca, turn_alias, centre, yaw_wraps):
 
 def _linked(cells, link, copy, master):
     """The copy's cells with the link's formulas, its turn cell first when it is turned."""
-    out = [replace(c, formula=link.formulas.get(c.alias)) for c in cells]
+    note = "follows %s" % master.name
+    out = [replace(c, formula=link.formulas.get(c.alias), note=note if c.alias in link.formulas else "")
+           for c in cells]
     if link.turn is not None:
         out.insert(0, Cell("%s_turn" % copy.name, "turn about the z axis from %s (deg)" % master.name, link.turn, ()))
     return out
@@ -568,3 +612,276 @@ def assign(data, path, value):
     for token in tokens[:-1]:
         target = target[token]
     target[tokens[-1]] = value
+
+
+# ----------------------------------------------------------------------------- contacts
+#
+# An attachment (see attachments.py) becomes formulas that keep it whatever is edited: a part
+# carried along an axis is moved there, by its App::Part's placement, by where its support's
+# face is now minus where its own face is now (both expressions of cells), plus the offset; a
+# span's end cells become expressions of its supports' faces. Only first instances get their
+# own formulas: a copy is moved by the image of its first instance's move.
+
+
+class Sum:
+    """A linear expression of cells: coefficient * "Sheet.alias" terms plus a constant."""
+
+    def __init__(self, terms=None, const=0.0):
+        self.terms = {ref: c for ref, c in (terms or {}).items() if abs(c) > 1e-12}
+        self.const = float(const)
+
+    def __add__(self, other):
+        if not isinstance(other, Sum):
+            return Sum(self.terms, self.const + other)
+        terms = dict(self.terms)
+        for ref, c in other.terms.items():
+            terms[ref] = terms.get(ref, 0.0) + c
+        return Sum(terms, self.const + other.const)
+
+    def __sub__(self, other):
+        return self + (other * -1 if isinstance(other, Sum) else -other)
+
+    def __mul__(self, k):
+        return Sum({ref: c * k for ref, c in self.terms.items()}, self.const * k)
+
+    @property
+    def is_zero(self):
+        return not self.terms and abs(self.const) < 1e-9
+
+    def text(self):
+        """The expression as FreeCAD reads it ("Params_leg_0.leg_0_e0_d1 - 17.5")."""
+        out = ""
+        for ref, c in self.terms.items():
+            size = "" if abs(abs(c) - 1.0) < 1e-12 else number_text(abs(c)) + " * "
+            out += ("-" if c < 0 else "") + size + ref if not out else (" - " if c < 0 else " + ") + size + ref
+        const = round(self.const, 9)
+        if not out:
+            return number_text(const)
+        if const:
+            out += (" - " if const < 0 else " + ") + number_text(abs(const))
+        return out
+
+
+def _ref(sheet, alias):
+    return "%s.%s" % (sheet, alias)
+
+
+def _extent_ends(ext, aliases, sheet):
+    """(low, high) of an extrusion's span along its normal, as Sums of its extent cells."""
+    d1 = Sum({_ref(sheet, aliases["d1"]): 1})
+    if ext.extent.type == "one_sided":
+        return Sum(), d1
+    if ext.extent.type == "symmetric":
+        return d1 * -1, d1
+    return Sum({_ref(sheet, aliases["d2"]): -1}), d1
+
+
+def _axis_column(ext, axis):
+    """(sketch column 0 u / 1 v / 2 normal, sign) lying along world `axis`, or None."""
+    m = ext.plane.matrix
+    for col in range(3):
+        if abs(abs(m[axis][col]) - 1.0) <= 1e-9:
+            return col, (1 if m[axis][col] > 0 else -1)
+    return None
+
+
+def _extrusion_face(ext, cells, sheet, axis, side):
+    """(where, Sum or None): the extrusion's face `side` along world `axis`, and its expression of the
+    extrusion's cells when the face is a cell's (not an arc bulging past its end points)."""
+    value = side * max(side * c[axis] for c in program.extrusion_corners(ext))
+    found = _axis_column(ext, axis)
+    if found is None:
+        return value, None
+    col, sign = found
+    origin = Sum({_ref(sheet, cells.aliases["ox oy oz".split()[axis]]): 1})
+    if col == 2:
+        low, high = _extent_ends(ext, cells.aliases, sheet)
+        return value, origin + (high if side * sign > 0 else low) * sign
+    outer, loop = ext.profile.outer, cells.loops[0]
+    if outer.is_circle:
+        names = loop[0].aliases
+        return value, origin + Sum({_ref(sheet, names["c" + "xy"[col]]): sign, _ref(sheet, names["r"]): side})
+    k = max(range(len(outer.curves)), key=lambda n: (side * sign * outer.curves[n].end[col], -n))
+    if abs(ext.plane.origin[axis] + sign * outer.curves[k].end[col] - value) > 1e-6:
+        return value, None
+    return value, origin + Sum({_ref(sheet, loop[k].aliases["xy"[col]]): sign})
+
+
+def face_sum(part, cells, sheet, axis, side):
+    """(where, Sum or None): the part's face `side` (-1 low, +1 high) along world `axis`, from its cells."""
+    best = None
+    for ext, ec in zip(part.extrusions, cells):
+        if ext.operation != "cut":
+            found = _extrusion_face(ext, ec, sheet, axis, side)
+            if best is None or side * (found[0] - best[0]) > 1e-9:
+                best = found
+    return best
+
+
+class _Contacts:
+    """The formulas of a program's attachments over the cells `plan` laid out."""
+
+    def __init__(self, prog, sheets, own, linked, attached):
+        self.prog, self.sheets, self.own, self.linked = prog, sheets, own, linked
+        self.index = {p.name: i for i, p in enumerate(prog.parts)}
+        self.index[attachments.FLOOR] = None
+        self.driven, self.unbound, self.formulas, self.notes = {}, [], {}, {}
+        self._shifts = {}
+        for a in attached:
+            i = self.index[a.part]
+            if i in linked:
+                continue  # a copy moves with its first instance
+            self.driven[(i, a.axis_index)] = a
+
+    def face(self, i, axis, side):
+        return face_sum(self.prog.parts[i], self.own[i], self.sheets[i], axis, side)
+
+    def world_face(self, i, axis, side):
+        """Sum of where part i's face is in the world now (its cells plus its move), or None."""
+        if i is None:
+            return Sum()  # the floor
+        _, local = self.face(i, axis, side)
+        shift = self.shift(i, axis)
+        return None if local is None or shift is None else local + shift
+
+    def shift(self, i, axis):
+        """Sum of how far part i is moved along `axis`, or None when that is no Sum (a turned copy)."""
+        key = (i, axis)
+        if key not in self._shifts:
+            self._shifts[key] = Sum()  # a cycle reads no move (attachments.validate rules cycles out)
+            self._shifts[key] = self._shift(i, axis)
+        return self._shifts[key]
+
+    def _shift(self, i, axis):
+        if i in self.linked:
+            link = self.linked[i]
+            master = self.shift(link.master, axis)
+            if link.turn is not None:
+                return master if axis == 2 else (None if master is None or not master.is_zero else Sum())
+            return None if master is None else master * link.signs[axis]
+        a = self.driven.get((i, axis))
+        if a is None or a.kind == "spans":
+            return Sum()
+        support = self.index[a.on[0].part]
+        there = self.world_face(support, axis, attachments.FACES[a.on[0].face][1])
+        _, here = self.face(i, axis, attachments.FACES[a.face][1])
+        if there is None or here is None:
+            self.unbound.append("%s %s %s: a face is no expression of cells" % (a.part, a.kind, a.on[0].part))
+            return Sum()
+        return there + a.offset[0] - here
+
+    def flatten(self):
+        """Keep every face an attachment meets flat: the other end points at that face follow the
+        one the face's expression reads (else an edit of one of them would tilt it off its support)."""
+        for (i, axis), a in list(self.driven.items()):
+            faces = [(self.index[s.part], s.face) for s in a.on]
+            if a.kind != "spans":
+                faces.append((i, a.face))
+            for part, face in faces:
+                if part is not None and part not in self.linked:
+                    self._flatten(part, axis, attachments.FACES[face][1], "keeps %s's %s face flat"
+                                  % (self.prog.parts[part].name, face))
+
+    def _flatten(self, i, axis, side, note):
+        part, sheet = self.prog.parts[i], self.sheets[i]
+        end = self.face(i, axis, side)[0]
+        for ext, cells in zip(part.extrusions, self.own[i]):
+            found = _axis_column(ext, axis)
+            if ext.operation == "cut" or found is None or found[0] == 2 or ext.profile.outer.is_circle \
+                    or abs(_extrusion_face(ext, cells, sheet, axis, side)[0] - end) > 1e-6:
+                continue
+            col, sign = found
+            curves, loop = ext.profile.outer.curves, cells.loops[0]
+            at = [k for k, c in enumerate(curves)
+                  if abs(ext.plane.origin[axis] + sign * c.end[col] - end) <= 1e-6]
+            if not at:
+                continue  # an arc bulges past its end points: the face is no cell's
+            first = loop[at[0]].aliases["xy"[col]]
+            for k in at[1:]:
+                alias = loop[k].aliases["xy"[col]]
+                if (i, alias) not in self.formulas:
+                    self.formulas[(i, alias)] = "=" + _ref(sheet, first)
+                    self.notes[(i, alias)] = note
+
+    def spans(self):
+        for (i, axis), a in self.driven.items():
+            if a.kind != "spans":
+                continue
+            ends = [self.world_face(self.index[s.part], axis, attachments.FACES[s.face][1]) for s in a.on]
+            if any(e is None for e in ends):
+                self.unbound.append("%s spans %s: a face is no expression of cells" % (a.part, " and ".join(a.supports)))
+                continue
+            low, high = ends[0] + a.offset[0], ends[1] + a.offset[1]
+            note = "spans %s to %s" % a.supports
+            if not self._stretch(i, axis, low, high, note):
+                self.unbound.append("%s spans %s: its ends are no cells along %s" % (a.part, " and ".join(a.supports),
+                                                                                      attachments.AXES[axis]))
+
+    def _stretch(self, i, axis, low, high, note):
+        """Bind part i's end cells along `axis` to the Sums `low` and `high`; False when none can be."""
+        part, sheet = self.prog.parts[i], self.sheets[i]
+        ends = {side: self.face(i, axis, side)[0] for side in (-1, 1)}
+        bound = False
+        for ext, cells in zip(part.extrusions, self.own[i]):
+            found = _axis_column(ext, axis)
+            if ext.operation == "cut" or found is None:
+                continue
+            at = {side: abs(_extrusion_face(ext, cells, sheet, axis, side)[0] - ends[side]) <= 1e-6 for side in (-1, 1)}
+            targets = {-1: low if at[-1] else None, 1: high if at[1] else None}
+            set_cells = _normal_ends if found[0] == 2 else _profile_ends
+            formulas = set_cells(ext, cells, sheet, axis, found, targets)
+            for alias, expr in formulas.items():
+                self.formulas[(i, alias)] = "=" + expr.text()
+                self.notes[(i, alias)] = note
+                bound = True
+        return bound
+
+
+def _normal_ends(ext, cells, sheet, axis, found, targets):
+    """alias -> Sum for the origin/extent cells that put the extrusion's ends along its normal at `targets`."""
+    _, sign = found
+    a = cells.aliases
+    o_key = "ox oy oz".split()[axis]
+    o = Sum({_ref(sheet, a[o_key]): 1})
+    built = {side: side * max(side * c[axis] for c in program.extrusion_corners(ext)) for side in (-1, 1)}
+    low, high = (targets[s] if targets[s] is not None else Sum(const=built[s]) for s in (-1, 1))
+    if targets[-1] is None and targets[1] is None:
+        return {}
+    kind = ext.extent.type
+    if kind == "symmetric":
+        return {a[o_key]: (low + high) * 0.5, a["d1"]: (high - low) * 0.5}
+    near_side, far_side = (-1, 1) if sign > 0 else (1, -1)  # the end at the origin's side, the other
+    near, far = (low, high) if sign > 0 else (high, low)
+    out = {}
+    if kind == "one_sided":
+        if targets[near_side] is not None:
+            out[a[o_key]] = near
+        out[a["d1"]] = (far - o) * sign
+        return out
+    if targets[far_side] is not None:
+        out[a["d1"]] = (far - o) * sign
+    if targets[near_side] is not None:
+        out[a["d2"]] = (o - near) * sign
+    return out
+
+
+def _profile_ends(ext, cells, sheet, axis, found, targets):
+    """alias -> Sum for the profile cells at the extrusion's ends along sketch axis `found`."""
+    col, sign = found
+    o = Sum({_ref(sheet, cells.aliases["ox oy oz".split()[axis]]): 1})
+    outer, loop = ext.profile.outer, cells.loops[0]
+    if outer.is_circle:
+        if targets[-1] is None or targets[1] is None:
+            return {}
+        names = loop[0].aliases
+        return {names["c" + "xy"[col]]: ((targets[-1] + targets[1]) * 0.5 - o) * sign,
+                names["r"]: (targets[1] - targets[-1]) * 0.5}
+    out = {}
+    for side, target in targets.items():
+        if target is None:
+            continue
+        extreme = max(side * sign * c.end[col] for c in outer.curves)
+        for k, curve in enumerate(outer.curves):
+            if abs(side * sign * curve.end[col] - extreme) <= 1e-6:
+                out[loop[k].aliases["xy"[col]]] = (target - o) * sign
+    return out

@@ -8,16 +8,19 @@ Frame: z-up, millimetres, origin at the centre of the footprint, front faces -Y.
 
 `loads`/`load` parse *and* validate; every rejection is a `ProgramError` whose
 message starts with the path of the offending field (``parts[3].extrusions[0]…``).
+Hostile input (duplicate keys, huge numbers, NaN, programs too big to build, features
+too thin for a CAD kernel) is refused the same way; docs/program-format.md lists the rules.
 """
 
 import dataclasses
 import json
 import math
 import os
+import reprlib
 from dataclasses import dataclass, field
 from typing import Optional, Union
 
-from . import files, frames, planar
+from . import attachments as contacts, files, frames, planar
 
 FORMAT = "img2cad-program"
 VERSION = 1
@@ -42,22 +45,36 @@ OPERATIONS = ("new", "join", "cut")
 EXTENT_TYPES = ("one_sided", "symmetric", "two_sided")
 SYMMETRY_TYPES = ("none", "reflection", "rotational")
 
-# Hostile-size and sanity limits. Furniture is metres, not kilometres.
+# Hostile-size limits: the largest program they allow still builds within the builders' time
+# limits (CadQuery's 60 s, FreeCAD's 300 s; measured in docs/program-format.md). Furniture
+# needs far less: the generator's largest programs have 32 parts, 6 extrusions a part, 42 in
+# all, 2 loops a profile, 8 curves a loop and 192 curves in all.
 MAX_FILE_BYTES = 8 * 1024 * 1024
-MAX_PARTS = 256
-MAX_EXTRUSIONS_PER_PART = 32
-MAX_LOOPS_PER_PROFILE = 32
-MAX_CURVES_PER_LOOP = 256
-MAX_CURVES_TOTAL = 20000
+MAX_PARTS = 48
+MAX_EXTRUSIONS_PER_PART = 16
+MAX_EXTRUSIONS_TOTAL = 96
+MAX_LOOPS_PER_PROFILE = 16
+MAX_CURVES_PER_LOOP = 64
+MAX_CURVES_TOTAL = 1536
+MAX_LOOP_VERTICES = 1024  # of the loop's polygon (arcs sampled every planar.ARC_SAMPLE_DEG)
+MAX_VERTICES_TOTAL = 16384  # the validator's and the rasteriser's work grows with them
+MAX_INT_DIGITS = 1000  # longer JSON integers are read as floats (int() of millions of digits is slow)
+# Sanity limits. Furniture is metres, not kilometres.
 MAX_COORD = 1.0e5  # mm: 100 m
 MIN_LENGTH = 1.0e-3  # mm: shorter curves, radii and extents are degenerate
-MIN_SWEEP = 0.01  # degrees
+# Thinner loops, and corners nearer than this to a curve they do not end, are slivers: at
+# 1e-7 mm OCCT makes invalid faces of them or FreeCAD invalid bodies, and the two disagree.
+MIN_FEATURE = MIN_LENGTH / 2
+# degrees: FreeCAD's sketcher refuses flatter arcs of large radius ("redundant constraints";
+# seen up to 0.06 degrees at radius 99 m), which CadQuery builds. Real arcs sweep 0.5 degrees or more.
+MIN_SWEEP = 0.25
 MAX_ANGLE = 360.0
 # Where a predicted program came from and how well it fits its photo (metadata.candidate, .fit).
 CANDIDATE_FIELDS = {"source": str, "id": str, "rank": float}
 FIT_FIELDS = {"status": str, "mode": str, "iou": float, "start_iou": float, "camera": list, "evaluations": float}
 MAX_ORDER = 64
-CLOSE_TOL = 1.0e-6  # mm: loop closure tolerance (relative to size, see _check_closed)
+UNIT_TOL = 1.0e-12  # a direction this close to unit length is one
+CLOSE_TOL = 1.0e-6  # loop closure tolerance, relative to the loop's size; the reader closes such gaps exactly
 
 
 class ProgramError(ValueError):
@@ -124,6 +141,12 @@ class Loop:
             else:
                 curves.append(Circle(point(c.center), length(c.radius)))
         return Loop(None if self.start is None else point(self.start), tuple(curves))
+
+    def vertex_count(self, step_deg=planar.ARC_SAMPLE_DEG):
+        """len(self.polygon(step_deg)), without sampling it."""
+        if self.is_circle:
+            return planar.circle_steps(step_deg)
+        return sum(planar.arc_steps(c.sweep, step_deg) if isinstance(c, Arc) else 1 for c in self.curves)
 
     def polygon(self, step_deg=planar.ARC_SAMPLE_DEG):
         """The loop as a closed polygon (arcs and circles sampled)."""
@@ -223,6 +246,7 @@ class Program:
     parts: tuple
     symmetry: Symmetry = Symmetry()
     metadata: dict = field(default_factory=dict, compare=False, hash=False)
+    attachments: tuple = ()  # attachments.Attachment: which parts carry which
 
     def part(self, label, instance=0):
         for p in self.parts:
@@ -245,13 +269,13 @@ def loads(text, source="program"):
             raise ProgramError(source, "not UTF-8 text (%s)" % e.reason) from None
     if len(text) > MAX_FILE_BYTES:
         raise ProgramError(source, "file is larger than %d bytes" % MAX_FILE_BYTES)
+    data = decode_json(text, source)
     try:
-        data = json.loads(text, parse_constant=_reject_constant)
-    except ProgramError:
-        raise
-    except (ValueError, RecursionError) as e:
-        raise ProgramError(source, "not valid JSON (%s)" % e) from None
-    return from_dict(data)
+        return from_dict(data)
+    except ProgramError as e:
+        if e.path:
+            raise
+        raise ProgramError(source, e.reason) from None  # the document as a whole is wrong: name it
 
 
 def load(path):
@@ -272,8 +296,64 @@ def load(path):
         raise ProgramError("%s: %s" % (path, e.path), e.reason) from None
 
 
-def _reject_constant(name):
-    raise ProgramError("", "non-finite number %s is not allowed" % name)
+class _Duplicated(dict):
+    """A decoded JSON object that had `key` twice: two JSON readers could see two programs."""
+
+    key = None
+
+
+def decode_json(text, source="program"):
+    """JSON text -> Python values, refusing a duplicated key with its path (ProgramError). NaN
+    and Infinity decode to floats, so the reader names their field. For any JSON that carries
+    a program (a file, a request line)."""
+    duplicated = []
+
+    def make_object(pairs):
+        obj = dict(pairs)
+        if len(obj) == len(pairs):
+            return obj
+        obj = _Duplicated(obj)
+        obj.key = _first_repeat([k for k, _ in pairs])
+        duplicated.append(obj)
+        return obj
+
+    try:
+        data = json.loads(text, object_pairs_hook=make_object, parse_constant=float, parse_int=_parse_int)
+    except (ValueError, RecursionError) as e:
+        raise ProgramError(source, "not valid JSON (%s)" % e) from None
+    if duplicated:
+        raise ProgramError(_path_of_duplicate(data) or source, "duplicate key: an object may name each field once")
+    return data
+
+
+def _parse_int(text):
+    return int(text) if len(text) <= MAX_INT_DIGITS else float(text)
+
+
+def _first_repeat(keys):
+    seen = set()
+    for k in keys:
+        if k in seen:
+            return k
+        seen.add(k)
+    return None
+
+
+def _path_of_duplicate(data):
+    """The path of the first duplicated key in document order (iterative: JSON nests deep)."""
+    stack = [("", data)]
+    while stack:
+        path, value = stack.pop()
+        if isinstance(value, _Duplicated):
+            return _join(path, value.key)
+        if isinstance(value, dict):
+            children = [(_join(path, k), v) for k, v in value.items()]
+        elif isinstance(value, list):
+            children = [("%s[%d]" % (path, i), v) for i, v in enumerate(value)]
+        else:
+            continue
+        stack.extend(reversed(children))
+    return None
 
 
 def from_dict(data):
@@ -287,15 +367,15 @@ class _Reader:
     """Turns decoded JSON into dataclasses, checking fields, types and ranges."""
 
     def program(self, d):
-        self.curves = 0
-        self._fields(d, "", {"format", "version", "category", "units", "symmetry", "metadata", "parts"},
+        self.curves = self.extrusions = 0
+        self._fields(d, "", {"format", "version", "category", "units", "symmetry", "metadata", "parts", "attachments"},
                      required={"format", "version", "category", "parts"})
         if d["format"] != FORMAT:
-            raise ProgramError("format", "expected %r, got %r" % (FORMAT, d["format"]))
+            raise ProgramError("format", "expected %r, got %s" % (FORMAT, _shown(d["format"])))
         if d["version"] != VERSION or isinstance(d["version"], bool):
-            raise ProgramError("version", "unsupported version %r (this reader knows %d)" % (d["version"], VERSION))
+            raise ProgramError("version", "unsupported version %s (this reader knows %d)" % (_shown(d["version"]), VERSION))
         if d.get("units", "mm") != "mm":
-            raise ProgramError("units", "only 'mm' is supported, got %r" % d.get("units"))
+            raise ProgramError("units", "only 'mm' is supported, got %s" % _shown(d.get("units")))
         category = self._choice(d["category"], CATEGORIES, "category")
         parts_raw = self._list(d["parts"], "parts", MAX_PARTS)
         if not parts_raw:
@@ -303,7 +383,11 @@ class _Reader:
         parts = tuple(self.part(p, "parts[%d]" % i, category) for i, p in enumerate(parts_raw))
         symmetry = self.symmetry(d.get("symmetry", {"type": "none"}), "symmetry")
         metadata = self.metadata(d.get("metadata", {}), "metadata")
-        return Program(category, parts, symmetry, metadata)
+        try:
+            attached = contacts.from_dicts(d.get("attachments", []), [p.name for p in parts])
+        except contacts.AttachmentError as e:
+            raise ProgramError(e.path, e.reason) from None
+        return Program(category, parts, symmetry, metadata, attached)
 
     def part(self, d, path, category):
         self._fields(d, path, {"label", "instance", "extrusions"})
@@ -311,14 +395,17 @@ class _Reader:
         if not isinstance(label, str):
             raise ProgramError(path + ".label", "must be a string")
         if label not in VOCABULARY[category]:
-            raise ProgramError(path + ".label", "unknown label %r for category %s (known: %s)"
-                               % (label, category, ", ".join(VOCABULARY[category])))
+            raise ProgramError(path + ".label", "unknown label %s for category %s (known: %s)"
+                               % (_shown(label), category, ", ".join(VOCABULARY[category])))
         instance = d["instance"]
         if not isinstance(instance, int) or isinstance(instance, bool) or not 0 <= instance < MAX_PARTS:
-            raise ProgramError(path + ".instance", "must be an integer from 0 to %d, got %r" % (MAX_PARTS - 1, instance))
+            raise ProgramError(path + ".instance", "must be an integer from 0 to %d, got %s" % (MAX_PARTS - 1, _shown(instance)))
         ext_raw = self._list(d["extrusions"], path + ".extrusions", MAX_EXTRUSIONS_PER_PART)
         if not ext_raw:
             raise ProgramError(path + ".extrusions", "a part needs at least one extrusion")
+        self.extrusions += len(ext_raw)
+        if self.extrusions > MAX_EXTRUSIONS_TOTAL:
+            raise ProgramError(path + ".extrusions", "the program has more than %d extrusions" % MAX_EXTRUSIONS_TOTAL)
         exts = tuple(self.extrusion(e, "%s.extrusions[%d]" % (path, i)) for i, e in enumerate(ext_raw))
         return Part(label, instance, exts)
 
@@ -362,7 +449,7 @@ class _Reader:
         if "start" not in d:
             raise ProgramError(path + ".start", "missing field (loops of lines and arcs need a start point)")
         start = self._vec(d["start"], 2, path + ".start", MAX_COORD)
-        return Loop(start, curves)
+        return Loop(start, _closed(start, curves))
 
     def curve(self, d, path):
         if not isinstance(d, dict):
@@ -379,7 +466,7 @@ class _Reader:
             self._fields(d, path, {"type", "center", "radius"})
             return Circle(self._vec(d["center"], 2, path + ".center", MAX_COORD),
                           self._num(d["radius"], path + ".radius", MAX_COORD))
-        raise ProgramError(path + ".type", "unknown curve type %r (line, arc, circle)" % (kind,))
+        raise ProgramError(path + ".type", "unknown curve type %s (line, arc, circle)" % _shown(kind))
 
     def extent(self, d, path):
         self._fields(d, path, {"type", "distance", "distance2"}, required={"type", "distance"})
@@ -409,7 +496,7 @@ class _Reader:
         self._fields(d, path, {"type", "origin", "axis", "order"})
         order = d["order"]
         if not isinstance(order, int) or isinstance(order, bool) or not 2 <= order <= MAX_ORDER:
-            raise ProgramError(path + ".order", "must be an integer from 2 to %d, got %r" % (MAX_ORDER, order))
+            raise ProgramError(path + ".order", "must be an integer from 2 to %d, got %s" % (MAX_ORDER, _shown(order)))
         return Symmetry(kind, self._vec(d["origin"], 3, path + ".origin", MAX_COORD),
                         self._direction(d["axis"], path + ".axis"), order)
 
@@ -437,9 +524,10 @@ class _Reader:
             for k, v in unc.items():
                 if not isinstance(k, str):
                     raise ProgramError(path + ".uncertainty", "keys must be attribute paths")
-                clean[k] = self._num(v, "%s.uncertainty[%r]" % (path, k), MAX_COORD)
+                where = "%s.uncertainty[%s]" % (path, _shown(k))
+                clean[k] = self._num(v, where, MAX_COORD)
                 if clean[k] < 0:
-                    raise ProgramError("%s.uncertainty[%r]" % (path, k), "a standard deviation cannot be negative")
+                    raise ProgramError(where, "a standard deviation cannot be negative")
             out["uncertainty"] = clean
         if "candidate" in d:
             out["candidate"] = self._record(d["candidate"], path + ".candidate", CANDIDATE_FIELDS)
@@ -491,19 +579,20 @@ class _Reader:
     @staticmethod
     def _choice(v, options, path):
         if v not in options:
-            raise ProgramError(path, "unknown value %r (expected one of: %s)" % (v, ", ".join(options)))
+            raise ProgramError(path, "unknown value %s (expected one of: %s)" % (_shown(v), ", ".join(options)))
         return v
 
     @staticmethod
     def _num(v, path, limit):
+        """A finite float within ±limit. Compared before conversion: float() of a 400-digit
+        integer overflows."""
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             raise ProgramError(path, "must be a number, got %s" % type(v).__name__)
-        v = float(v)
-        if not math.isfinite(v):
-            raise ProgramError(path, "must be finite, got %r" % v)
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ProgramError(path, "must be finite, got %s" % _shown(v))
         if abs(v) > limit:
-            raise ProgramError(path, "%g is out of range (|value| <= %g)" % (v, limit))
-        return v
+            raise ProgramError(path, "%s is out of range (|value| <= %g)" % (_shown(v), limit))
+        return float(v)
 
     def _vec(self, v, n, path, limit):
         if not isinstance(v, list) or len(v) != n:
@@ -511,14 +600,39 @@ class _Reader:
         return tuple(self._num(x, "%s[%d]" % (path, i), limit) for i, x in enumerate(v))
 
     def _direction(self, v, path):
+        """The unit vector along v; one already of unit length (to rounding) is kept as it is,
+        so a program read, written and read again is the same program."""
         vec = self._vec(v, 3, path, MAX_COORD)
-        if frames.norm(vec) < 1e-9:
+        length = frames.norm(vec)
+        if length < 1e-9:
             raise ProgramError(path, "must be a non-zero vector")
-        return frames.normalized(vec)
+        return vec if abs(length - 1.0) <= UNIT_TOL else frames.normalized(vec)
 
 
 def _join(path, key):
     return "%s.%s" % (path, key) if path else key
+
+
+def _quoter():
+    quoter = reprlib.Repr()
+    quoter.maxstring = quoter.maxother = 40
+    quoter.maxlevel = 2  # JSON nests deeper than repr() can recurse
+    return quoter
+
+
+_QUOTER = _quoter()
+
+
+def _shown(value):
+    """A value as an error message quotes it: JSON's names for non-finite numbers, the
+    digit count of a huge integer, long text and deep nesting cut short."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return "NaN" if value != value else ("Infinity" if value > 0 else "-Infinity")
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 64:
+        return "a %d-digit integer" % (int(value.bit_length() * math.log10(2)) + 1)
+    if isinstance(value, float):
+        return "%g" % value
+    return _QUOTER.repr(value)
 
 
 # ----------------------------------------------------------------------------- validation
@@ -530,7 +644,25 @@ def validate(prog):
     _check_geometry(prog)
 
 
+def _closed(start, curves):
+    """The curves with the last one ending exactly at `start` when it ends within the closure
+    tolerance: FreeCAD's wires do not close over gaps of 1e-7 mm that CadQuery closes."""
+    last = curves[-1]
+    if last.end == start or _gap(last.end, start) > CLOSE_TOL * _loop_size(start, curves):
+        return curves
+    return curves[:-1] + (dataclasses.replace(last, end=start),)
+
+
+def _loop_size(start, curves):
+    return max([abs(v) for v in start] + [abs(v) for c in curves for v in c.end] + [1.0])
+
+
+def _gap(p, q):
+    return math.hypot(p[0] - q[0], p[1] - q[1])
+
+
 def _check_geometry(prog):
+    _check_vertex_counts(prog)
     seen = {}
     for i, part in enumerate(prog.parts):
         path = "parts[%d]" % i
@@ -550,6 +682,23 @@ def _check_geometry(prog):
             _check_profile(ext.profile, epath + ".profile")
 
 
+def _check_vertex_counts(prog):
+    """Refuse loops too finely sampled for the quadratic checks below, before running them."""
+    total = 0
+    for i, part in enumerate(prog.parts):
+        for j, ext in enumerate(part.extrusions):
+            for k, loop in enumerate(ext.profile.loops):
+                path = "parts[%d].extrusions[%d].profile.%s" % (i, j, "outer" if k == 0 else "holes[%d]" % (k - 1))
+                count = loop.vertex_count()
+                if count > MAX_LOOP_VERTICES:
+                    raise ProgramError(path, "has %d vertices (arcs sampled every %g degrees), the limit is %d"
+                                       % (count, planar.ARC_SAMPLE_DEG, MAX_LOOP_VERTICES))
+                total += count
+                if total > MAX_VERTICES_TOTAL:
+                    raise ProgramError(path, "the program's loops have more than %d vertices (arcs sampled every "
+                                       "%g degrees)" % (MAX_VERTICES_TOTAL, planar.ARC_SAMPLE_DEG))
+
+
 def _check_extent(extent, path):
     if extent.distance < MIN_LENGTH:
         raise ProgramError(path + ".distance", "must be positive (>= %g mm), got %g" % (MIN_LENGTH, extent.distance))
@@ -567,10 +716,14 @@ def _check_profile(profile, path):
             raise ProgramError(lpath, "loop intersects itself")
         if planar.signed_area(poly) <= 0:
             raise ProgramError(lpath, "loop is clockwise; loops must run counter-clockwise")
+        if not loop.is_circle:
+            _check_thickness(poly, lpath)
+            _check_corners(loop, lpath)
         polys.append((lpath, poly))
     outer_path, outer = polys[0]
     for k, (hpath, hole) in enumerate(polys[1:]):
-        if planar.polygons_cross(outer, hole) or not all(planar.point_in_polygon(p, outer) for p in hole):
+        # Boundaries that do not meet leave a hole wholly inside or wholly outside: one point tells.
+        if planar.polygons_cross(outer, hole) or not planar.point_in_polygon(hole[0], outer):
             raise ProgramError(hpath, "hole is not strictly inside the outer loop")
         for opath, other in polys[1:k + 1]:
             if planar.polygons_cross(hole, other) or planar.point_in_polygon(hole[0], other) \
@@ -584,7 +737,7 @@ def _check_loop(loop, path):
         if c.radius < MIN_LENGTH:
             raise ProgramError(path + ".curves[0].radius", "must be positive (>= %g mm), got %g" % (MIN_LENGTH, c.radius))
         return
-    size = max([abs(v) for v in loop.start] + [abs(v) for c in loop.curves for v in c.end] + [1.0])
+    size = _loop_size(loop.start, loop.curves)
     for i, (start, c) in enumerate(loop.segments()):
         cpath = "%s.curves[%d]" % (path, i)
         chord = math.hypot(c.end[0] - start[0], c.end[1] - start[1])
@@ -604,6 +757,34 @@ def _check_loop(loop, path):
         raise ProgramError(path + ".curves", "a loop of lines needs at least three curves")
 
 
+def _check_thickness(poly, path):
+    """Refuse a sliver of a loop: a needle, a hair-thin strip or lens (2 x area / perimeter is
+    its mean thickness; a strip's thickness, a disc's radius)."""
+    thickness = 2.0 * planar.signed_area(poly) / planar.perimeter(poly)
+    if thickness < MIN_FEATURE:
+        raise ProgramError(path, "sliver: the loop is %.3g mm thick on average (2 x area / perimeter); "
+                           "CAD kernels need at least %g mm" % (thickness, MIN_FEATURE))
+
+
+def _check_corners(loop, path):
+    """Refuse a pinch or a spike: a corner nearer than MIN_FEATURE to a curve that does not end
+    there. OCCT and FreeCAD disagree on such loops, or both make invalid solids."""
+    segments = loop.segments()
+    n = len(segments)
+    for i, (corner, _) in enumerate(segments):  # corner i: where curve i starts and curve i - 1 ends
+        for k, (start, curve) in enumerate(segments):
+            if k in (i, (i - 1) % n):
+                continue
+            if isinstance(curve, Arc):
+                gap = planar.point_arc_distance(corner, start, curve.end, curve.sweep)
+            else:
+                gap = planar.point_segment_distance(corner, start, curve.end)
+            if gap < MIN_FEATURE:
+                raise ProgramError("%s.curves[%d]" % (path, k), "sliver: it passes %.3g mm from the corner (%.9g, %.9g) "
+                                   "where curves[%d] starts; CAD kernels need at least %g mm"
+                                   % (gap, corner[0], corner[1], i, MIN_FEATURE))
+
+
 # ----------------------------------------------------------------------------- writing
 
 
@@ -617,6 +798,8 @@ def to_dict(prog):
         {"label": p.label, "instance": p.instance, "extrusions": [_extrusion_dict(e) for e in p.extrusions]}
         for p in prog.parts
     ]
+    if prog.attachments:
+        out["attachments"] = [contacts.to_dict(a) for a in prog.attachments]
     return out
 
 

@@ -9,19 +9,23 @@ Beyond the cells, what the user did in the tree is carried over where a program 
 and refused by name where it cannot, so nothing is dropped silently:
 - a deleted part (no body left) is left out, with a warning;
 - a deleted Pad or Pocket drops its extrusion;
-- a moved Body or App::Part moves the part's sketch planes;
+- a moved Body or App::Part moves the part's sketch planes (so do the moves that keep an attached
+  part on its support);
+- the attachments between the parts left are kept, with their offsets, where they still hold (a
+  part moved by hand leaves its attachments behind);
 - a Pad or Pocket added to a body becomes a join or cut in its place in the part's order;
 - any other added feature or object, a part whose bodies moved apart, and a generated feature
   that no longer follows its cells (a length typed in by hand) raise ProgramError naming it.
 """
 
+import dataclasses
 import json
 import math
 
 import FreeCAD as App
 import Part
 
-from . import builder, frames, parameters, planar, program, provenance
+from . import attachments, builder, frames, parameters, planar, program, provenance
 
 MATCH_RTOL = 1e-6  # relative volume difference between a feature's tool solid and the program's prism
 MATCH_TOL = 1e-3  # mm, on bounding boxes
@@ -58,10 +62,27 @@ def model_program(model, warn=None):
         entry["extrusions"] = extrusions
         kept.append(entry)
     data["parts"] = kept
+    if "attachments" in data:
+        data["attachments"] = _attachments_left(data["attachments"], {p.name for p in present})
     try:
-        return program.from_dict(data)
+        prog = program.from_dict(data)
     except program.ProgramError as e:
         raise program.ProgramError(_root(model), "the edited model is no valid program: %s" % e) from None
+    return dataclasses.replace(prog, attachments=tuple(a for a in prog.attachments if attachments.holds(prog, a)))
+
+
+def _attachments_left(items, names):
+    """The attachments among the parts left: a deleted support drops out of `on` (the next one,
+    touched at the same offset, drives), and an attachment whose part, every support or a span's
+    end was deleted drops out of the list."""
+    names = names | {attachments.FLOOR}
+    out = []
+    for a in items:
+        on = [s for s in a["on"] if s["part"] in names]
+        whole = a["kind"] != "spans" or len(on) == len(a["on"])
+        if a["part"] in names and on and whole:
+            out.append(dict(a, on=on))
+    return out
 
 
 def _root(model):
@@ -97,7 +118,10 @@ def _from_cells(model, present):
     scale = _cell_number(model.model_sheet, binding["scale"], "B%d" % parameters.FIRST_ROW)
     try:
         prog = program.from_dict(data)
-        return prog if scale == 1.0 else program.scaled(prog, scale)
+        if scale == 1.0:
+            return prog
+        return dataclasses.replace(program.scaled(prog, scale),
+                                   attachments=tuple(attachments.scaled(a, scale) for a in prog.attachments))
     except program.ProgramError as e:
         place = scale_place if e.path == "scale" else _cells_at(where, e.path)
         if not place:

@@ -150,13 +150,18 @@ def describe(record, failed, good_values):
 
 
 def keep_values_of_copies(record, sheet):
-    """Turn every formula of the model's other sheets that reads `sheet` into its current value."""
+    """Turn every formula of the model's other sheets that reads `sheet` into its current value,
+    and leave the parts it carried where they are (their placements stop following it)."""
     prefix = sheet.Name + "."
     for other, alias in bound_cells(record):
         if other.Name != sheet.Name and prefix in other.getContents(alias):
             value = _value(other, alias)
             if isinstance(value, float):
                 other.set(alias, parameters.number_text(value))
+    for container in record.Containers:
+        for path, expression in container.ExpressionEngine:
+            if prefix in expression:
+                container.setExpression(path, None)
 
 
 # ----------------------------------------------------------------------------- helpers

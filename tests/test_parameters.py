@@ -290,3 +290,11 @@ def test_bindings_list_every_attribute_cell_with_its_address():
 def test_number_text_is_exact_and_short(value, text):
     assert parameters.number_text(value) == text
     assert float(text) == value
+
+
+def test_sums_of_cells_read_as_freecad_expressions():
+    leg, seat = "Params_leg_0.leg_0_e0_d1", "Params_seat_0.seat_0_e0_oz"
+    s = parameters.Sum({leg: 1}) + 10 - parameters.Sum({seat: 1})
+    assert s.text() == "Params_leg_0.leg_0_e0_d1 - Params_seat_0.seat_0_e0_oz + 10"
+    assert (s * -0.5).text() == "-0.5 * Params_leg_0.leg_0_e0_d1 + 0.5 * Params_seat_0.seat_0_e0_oz - 5"
+    assert (s - s).text() == "0" and (s - s).is_zero

@@ -579,6 +579,10 @@ class Examples(FreeCADCase):
         changes = {"parts[%d].extrusions[0].extent.distance" % i: length + 25 for i in legs}
         back = next(i for i, p in enumerate(prog.parts) if p.label == "back")
         changes["parts[%d].extrusions[1].profile.outer.curves[0].radius" % back] = 50
+        for i, part in enumerate(prog.parts):  # the seat and the back rest on the legs: up they go
+            if part.label in ("seat", "back"):
+                for j, ext in enumerate(part.extrusions):
+                    changes["parts[%d].extrusions[%d].plane.origin[2]" % (i, j)] = ext.plane.origin[2] + 25
         self.assertObjectMatches(model, self.edited(prog, changes))
 
     def test_office_chair_spokes_follow_spoke_0(self):

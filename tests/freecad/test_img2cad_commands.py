@@ -233,7 +233,10 @@ class ExportTest(DocumentTest):
         commands.import_program(self.doc, CHAIR)
         out = os.path.join(self.tmp, "again" + program.SUFFIX)
         commands.export_program(self.doc, out)
-        assert_close_trees(self, program.to_dict(program.load(out)), program.to_dict(program.load(CHAIR)))
+        exported = program.load(out)
+        self.assertEqual(exported.attachments, builder.contacts_of(program.load(CHAIR)))  # the contacts it kept
+        assert_close_trees(self, dict(program.to_dict(exported), attachments=None),
+                           dict(program.to_dict(program.load(CHAIR)), attachments=None))
         self.assertEqual(os.listdir(self.tmp), [os.path.basename(out)])  # no temporary left
 
     def test_export_step_reads_back_with_same_volume(self):

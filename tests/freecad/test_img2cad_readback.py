@@ -49,7 +49,11 @@ def square(x0, y0, x1, y1):
 
 class ReadBack(FreeCADCase):
     def assertSamePrograms(self, got, expected):
+        """Same numbers and parts; the attachments the builder kept (the stated or the derived ones)."""
+        self.assertEqual(got.attachments, builder.contacts_of(expected))
         a, b = program.to_dict(got), program.to_dict(expected)
+        a.pop("attachments", None)
+        b.pop("attachments", None)
         na, nb = numbers(a), numbers(b)
         self.assertEqual(len(na), len(nb))
         for x, y in zip(na, nb):

@@ -37,7 +37,7 @@ class Reports(FreeCADCase):
         for k in (1, 2, 3):
             self.assertIn("leg_%d: leg_%d_e0_pad failed" % (k, k), message)  # the copies follow leg 0
         self.assertNotIn("seat_0", message)
-        self.assertEqual(builder.fused_shape(self.model).BoundBox.ZMin, before.ZMin)
+        self.assertAlmostEqual(builder.fused_shape(self.model).BoundBox.ZMin, before.ZMin, delta=1e-9)
         self.assertEqual(self.edit("leg_0", "leg_0_e0_d1", 0), "")  # said once, not at every recompute
         self.assertEqual(self.edit("leg_0", "leg_0_e0_d1", 430), "")
         self.assertIn("leg_0_e0_d1 = -5 (was 430)", self.edit("leg_0", "leg_0_e0_d1", -5))
