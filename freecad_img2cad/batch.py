@@ -182,12 +182,6 @@ def is_program(path):
     return path.lower().endswith(program.SUFFIX)
 
 
-def read_program(path):
-    """The program in the file at `path`, read as files.read_user_file allows (a FIFO, a device
-    or a folder is refused, not read)."""
-    return program.loads(files.read_user_file(path, program.MAX_FILE_BYTES), source=path)
-
-
 class Predictor:
     """Programs for photos from the inference server, connected on the first photo."""
 
@@ -231,7 +225,7 @@ def convert_one(path, stem, out, staging, claimed, predictor=None, resume=False)
     started = time.monotonic()
     doc = None
     try:
-        prog = predictor.program(path) if is_image(path) else read_program(path)
+        prog = predictor.program(path) if is_image(path) else program.load(path)
         doc = FreeCAD.newDocument(stem, stem)
         model = commands.build_program(doc, prog, progress=_print_progress)
         summary = summarize(doc, model)
@@ -261,7 +255,7 @@ def done_earlier(fcstd, step, saved_program=None):
     if saved_program is None:
         return True
     try:
-        read_program(saved_program)
+        program.load(saved_program)
     except (program.ProgramError, OSError):
         return False
     return True

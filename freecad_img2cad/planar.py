@@ -2,7 +2,7 @@
 
 Arcs are stored as (start, end, sweep): a positive sweep turns counter-clockwise
 around the centre, a negative one clockwise. Validation needs areas, closure,
-self-intersection and containment; the builders need centres and mid points.
+self-intersection, containment and distances; the builders need centres and mid points.
 """
 
 import math
@@ -25,6 +25,29 @@ def arc_radius(start, end, sweep_deg):
     return chord / (2.0 * abs(math.sin(math.radians(sweep_deg) / 2.0)))
 
 
+def point_segment_distance(p, a, b):
+    """Distance from point p to the closed segment ab."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / length2))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+
+
+def point_arc_distance(p, start, end, sweep_deg):
+    """Distance from point p to the arc itself (not its polyline): to the circle where p's
+    direction from the centre lies within the sweep, else to the nearer end."""
+    c = arc_center(start, end, sweep_deg)
+    turn = math.atan2(p[1] - c[1], p[0] - c[0]) - math.atan2(start[1] - c[1], start[0] - c[0])
+    reach = math.radians(abs(sweep_deg))
+    if math.copysign(1.0, sweep_deg) * turn % (2 * math.pi) <= reach:
+        return abs(math.hypot(p[0] - c[0], p[1] - c[1]) - arc_radius(start, end, sweep_deg))
+    return min(math.hypot(p[0] - start[0], p[1] - start[1]), math.hypot(p[0] - end[0], p[1] - end[1]))
+
+
+def perimeter(poly):
+    return sum(math.hypot(poly[i][0] - poly[i - 1][0], poly[i][1] - poly[i - 1][1]) for i in range(len(poly)))
+
+
 def arc_point(start, end, sweep_deg, fraction):
     """The point reached after `fraction` of the sweep, rotating start about the centre."""
     c = arc_center(start, end, sweep_deg)
@@ -37,8 +60,17 @@ def arc_mid(start, end, sweep_deg):
     return arc_point(start, end, sweep_deg, 0.5)
 
 
+def arc_steps(sweep_deg, step_deg=ARC_SAMPLE_DEG):
+    """How many polyline segments sample an arc (a circle: sweep 360)."""
+    return max(2, int(math.ceil(abs(sweep_deg) / step_deg)))
+
+
+def circle_steps(step_deg=ARC_SAMPLE_DEG):
+    return max(8, arc_steps(360.0, step_deg))
+
+
 def circle_polygon(center, radius, step_deg=ARC_SAMPLE_DEG):
-    n = max(8, int(math.ceil(360.0 / step_deg)))
+    n = circle_steps(step_deg)
     return [
         (center[0] + radius * math.cos(2 * math.pi * k / n), center[1] + radius * math.sin(2 * math.pi * k / n))
         for k in range(n)
@@ -47,7 +79,7 @@ def circle_polygon(center, radius, step_deg=ARC_SAMPLE_DEG):
 
 def arc_polyline(start, end, sweep_deg, step_deg=ARC_SAMPLE_DEG):
     """Interior sample points of an arc (start and end excluded)."""
-    n = max(2, int(math.ceil(abs(sweep_deg) / step_deg)))
+    n = arc_steps(sweep_deg, step_deg)
     return [arc_point(start, end, sweep_deg, k / n) for k in range(1, n)]
 
 
@@ -86,30 +118,38 @@ def segments_intersect(a, b, c, d, eps=1e-9):
 
 
 def polygon_self_intersects(poly):
-    """True when two non-adjacent edges of the closed polygon meet."""
+    """True when two non-adjacent edges of the closed polygon meet. Edges are swept in order
+    of their left ends, so only pairs whose x ranges overlap are compared."""
     n = len(poly)
     edges = [(poly[i], poly[(i + 1) % n]) for i in range(n)]
     boxes = [_box(e) for e in edges]
-    for i in range(n):
-        for j in range(i + 2, n):
-            if i == 0 and j == n - 1:
-                continue  # first and last edge share the closing vertex
+    order = sorted(range(n), key=lambda i: boxes[i][0])
+    for k, i in enumerate(order):
+        for j in order[k + 1:]:
+            if boxes[j][0] > boxes[i][2]:
+                break  # this edge and every later one start right of edge i
+            if (i - j) % n in (1, n - 1):
+                continue  # neighbours share a vertex
             if _boxes_overlap(boxes[i], boxes[j]) and segments_intersect(*edges[i], *edges[j]):
                 return True
     return False
 
 
 def polygons_cross(p, q):
-    """True when any edge of closed polygon p meets any edge of q."""
-    ep = [(p[i], p[(i + 1) % len(p)]) for i in range(len(p))]
-    eq = [(q[i], q[(i + 1) % len(q)]) for i in range(len(q))]
-    bq = [_box(e) for e in eq]
-    for a in ep:
-        ba = _box(a)
-        for b, bb in zip(eq, bq):
+    """True when any edge of closed polygon p meets any edge of q. Only the edges within the
+    other polygon's box are paired: a small hole meets few edges of its outer loop."""
+    ep, eq = _edges_within(p, bounds(q)), _edges_within(q, bounds(p))
+    for a, ba in ep:
+        for b, bb in eq:
             if _boxes_overlap(ba, bb) and segments_intersect(*a, *b):
                 return True
     return False
+
+
+def _edges_within(poly, box):
+    """[(edge, its box)] of the closed polygon's edges whose boxes overlap `box`."""
+    edges = [(poly[i - 1], poly[i]) for i in range(len(poly))]
+    return [(e, b) for e, b in ((e, _box(e)) for e in edges) if _boxes_overlap(b, box)]
 
 
 def point_in_polygon(pt, poly):

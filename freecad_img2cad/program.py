@@ -279,15 +279,12 @@ def loads(text, source="program"):
 
 
 def load(path):
-    """Read, parse and validate a program file."""
+    """Read, parse and validate a program file. It is read as files.read_user_file allows (a
+    FIFO, a device or a folder is refused, not read); every error starts with the file name."""
     try:
-        size = os.path.getsize(path)
-    except OSError as e:
-        raise ProgramError(str(path), "cannot read (%s)" % (e.strerror or e)) from None
-    if size > MAX_FILE_BYTES:
-        raise ProgramError(str(path), "file is %d bytes, the limit is %d" % (size, MAX_FILE_BYTES))
-    with open(path, "rb") as f:
-        raw = f.read()
+        raw = files.read_user_file(path, MAX_FILE_BYTES)
+    except files.UnreadableFile as e:
+        raise ProgramError(str(path), e.reason) from None
     try:
         return loads(raw, source=str(path))
     except ProgramError as e:

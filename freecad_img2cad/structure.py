@@ -138,6 +138,8 @@ class Structure:
                 _require(part.label in program.VOCABULARY[self.category], _vocabulary_problem(part.label, self.category))
             _require(part.name not in names, "duplicate part %s" % part.name)
             names.add(part.name)
+        extrusions = sum(len(p.extrusions) for p in self.parts)
+        _require(extrusions <= program.MAX_EXTRUSIONS_TOTAL, "more than %d extrusions" % program.MAX_EXTRUSIONS_TOTAL)
         curves = sum(len(loop) for p in self.parts for e in p.extrusions for loop in e.loops)
         _require(curves <= program.MAX_CURVES_TOTAL, "more than %d curves" % program.MAX_CURVES_TOTAL)
 

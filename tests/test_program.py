@@ -174,8 +174,9 @@ OPEN = {"start": [0, 0], "curves": [{"type": "line", "end": [100, 0]}, {"type": 
 
 # (name, program factory, expected path in the message, expected words of the reason)
 MALFORMED = [
-    ("nan", mutate((E0 + "/extent/distance", float("nan"))), "", "non-finite"),
-    ("infinity", mutate((E0 + "/plane/origin/2", float("inf"))), "", "non-finite"),
+    ("nan", mutate((E0 + "/extent/distance", float("nan"))), "parts[0].extrusions[0].extent.distance", "must be finite, got NaN"),
+    ("infinity", mutate((E0 + "/plane/origin/2", float("inf"))), "parts[0].extrusions[0].plane.origin[2]",
+     "must be finite, got Infinity"),
     ("absurd_coordinate", mutate((E0 + "/plane/origin/0", 3e9)), "parts[0].extrusions[0].plane.origin[0]", "out of range"),
     ("absurd_angle", mutate((E0 + "/plane/rotation/1", 7200)), "parts[0].extrusions[0].plane.rotation[1]", "out of range"),
     ("open_loop", mutate((OUTER, OPEN)), "parts[0].extrusions[0].profile.outer", "open loop"),

@@ -223,6 +223,14 @@ def test_deeply_nested_json_gets_a_parse_error_and_the_connection_goes_on(serve,
     assert "Traceback" not in log.getvalue() + capsys.readouterr().err
 
 
+def test_a_request_naming_a_member_twice_is_refused():
+    # Two JSON readers would read two different programs from `"distance": -25, "distance": 25`.
+    line_text = b'{"jsonrpc": "2.0", "id": 1, "method": "build", "params": {"d": -25, "d": 25}, "token": "t"}'
+    with pytest.raises(protocol.RpcError) as e:
+        protocol.parse_request(line_text)
+    assert e.value.code == protocol.PARSE_ERROR and "'d' appears more than once" in e.value.message
+
+
 # ----------------------------------------------------------------------------- 5: --unix PATH
 
 

@@ -83,3 +83,22 @@ def test_untrained_model_decodes_always_parse():
     assert len(ranked) == 3 and ranked[0][1] >= ranked[1][1] >= ranked[2][1]
     for ids, _ in ranked:
         VOCAB.decode(ids)
+
+
+def test_the_grammar_stops_at_the_program_formats_total_of_extrusions():
+    """Stage 1's own limits allow 48 parts of 8 extrusions; a program may have far fewer in all."""
+    def longest(allowed):  # another one-circle extrusion if allowed, else another part, else the end
+        for wanted in (tokens.SOL, "R", "E:one_sided"):
+            if wanted in allowed:
+                return wanted
+        return next((t for t in allowed if t.startswith(("label:", "inst:"))), tokens.EOS)
+
+    g = tokens.Grammar(VOCAB, "chair", tokens.Limits(max_len=4096))
+    for t in (tokens.BOS, "cat:chair", "sym:none"):
+        g.step(VOCAB.id(t))
+    extrusions = 0
+    while not g.done:
+        token = longest([VOCAB.tokens[t] for t in g.allowed()])
+        extrusions += token == "E:one_sided"
+        g.step(VOCAB.id(token))
+    assert extrusions == program.MAX_EXTRUSIONS_TOTAL

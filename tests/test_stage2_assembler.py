@@ -125,6 +125,61 @@ def test_the_shipped_default_weights_load_when_present():
     assert a.category == "chair" and a.meta["training"]["data_seed"] is not None
 
 
+def test_weights_trained_with_another_label_order_are_refused_naming_file_and_labels(tmp_path, monkeypatch):
+    stem = _save(tmp_path, "full", _round_table(), zero_head=False)
+    swapped = list(VOCAB)
+    swapped[0], swapped[1] = swapped[1], swapped[0]  # top <-> leg: every top would be encoded as a leg
+    monkeypatch.setitem(program.VOCABULARY, "table", tuple(swapped))
+    with pytest.raises(weights.WeightsError) as err:
+        load_assembler(stem, "table")
+    message = str(err.value)
+    assert message.startswith(stem + ".json: the table labels the weights were trained with differ")
+    assert "label 0 is 'top' in the file, 'leg' here; label 1 is 'leg' in the file, 'top' here" in message
+
+
+def test_weights_that_record_no_vocabulary_are_refused(tmp_path):
+    stem = _save(tmp_path, "full", _round_table(), zero_head=False)
+    meta = json.loads(open(stem + ".json").read())
+    meta["model"]["vocabulary"] = []
+    meta["config_hash"] = weights.config_hash(meta["model"], meta["standardiser"], meta["shift"])
+    open(stem + ".json", "w").write(json.dumps(meta))
+    with pytest.raises(weights.WeightsError, match="the file records no label vocabulary"):
+        load_assembler(stem, "table")
+
+
+def test_every_shipped_assembler_records_the_codes_vocabulary():
+    shipped = sorted(f for f in os.listdir(weights.WEIGHTS_DIR) if f.startswith("assembler-") and f.endswith(".json"))
+    ablations = os.path.join(weights.WEIGHTS_DIR, "ablations")
+    shipped += [os.path.join("ablations", f) for f in sorted(os.listdir(ablations)) if f.endswith(".json")] \
+        if os.path.isdir(ablations) else []
+    if not shipped:
+        pytest.skip("no shipped assembler weights in this checkout")
+    for name in shipped:
+        meta = json.loads(open(os.path.join(weights.WEIGHTS_DIR, name)).read())
+        assert meta["model"]["vocabulary"] == list(program.VOCABULARY[meta["model"]["category"]]), name
+
+
+def test_a_folder_of_per_category_weights_serves_each_category(tmp_path):
+    from img2cad.server import pipeline
+
+    folder = tmp_path / "weights"
+    _save(folder, "full", _round_table(), zero_head=False)
+    os.rename(folder / "assembler-full.json", folder / "assembler-table.json")
+    os.rename(folder / "assembler-full.safetensors", folder / "assembler-table.safetensors")
+    assert load_assembler(str(folder), "table").category == "table"
+    assert pipeline.assembler_loader(str(folder))("table").category == "table"  # what --assembler-model DIR gives
+    with pytest.raises(weights.WeightsError) as err:
+        load_assembler(str(folder), "chair")
+    assert str(err.value) == ("%s: the folder has no chair weights (assembler-chair.json and .safetensors); "
+                              "it has weights for: table" % (folder / "assembler-chair.json"))
+
+
+def test_one_weights_file_for_another_category_says_how_to_serve_every_category(tmp_path):
+    stem = _save(tmp_path, "full", _round_table(), zero_head=False)
+    with pytest.raises(weights.WeightsError, match="for category table, not chair .*give a folder of per-category"):
+        load_assembler(stem + ".safetensors", "chair")
+
+
 def _sampler_drawing(monkeypatch, a, prog, offsets=None):
     """Make the assembler's sampler return `prog` itself (standardised) for every draw, draw k
     moved by offsets[k] at the given {(part, row, column): [per draw]} entries."""

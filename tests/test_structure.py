@@ -229,6 +229,10 @@ ERRORS = [
      "more than %d extrusions" % program.MAX_EXTRUSIONS_PER_PART),
     ("".join("# leg %d\n<SOL>\nR\nE\n" % i for i in range(program.MAX_PARTS)) + "# seat\n<SOL>\nR\nE\n",
      4 * program.MAX_PARTS + 1, "more than %d parts" % program.MAX_PARTS),
+    ("".join("# leg %d\n" % i + "<SOL>\nR\nE\n" * program.MAX_EXTRUSIONS_PER_PART
+             for i in range(program.MAX_EXTRUSIONS_TOTAL // program.MAX_EXTRUSIONS_PER_PART + 1)),
+     (3 * program.MAX_EXTRUSIONS_PER_PART + 1) * (program.MAX_EXTRUSIONS_TOTAL // program.MAX_EXTRUSIONS_PER_PART + 1) + 1,
+     "more than %d extrusions" % program.MAX_EXTRUSIONS_TOTAL),
     ("\n" * structure.MAX_LINES, structure.MAX_LINES + 1, "more than %d lines" % structure.MAX_LINES),
     ("# leg\n" + "L" * (structure.MAX_LINE_CHARS + 1) + "\n", 2, "longer than"),
 ]

@@ -12,7 +12,7 @@ import sys
 from freecad_img2cad import program
 
 from . import sandbox
-from .clitools import load_program, make_output_dir
+from .clitools import make_output_dir
 
 
 def main(args):
@@ -43,7 +43,7 @@ def _build_one(worker, path, formats, args, stems):
         return False
     stems[stem] = path
     try:
-        prog = load_program(path)  # its errors already start with the file name
+        prog = program.load(path)  # its errors already start with the file name
     except program.ProgramError as e:
         print("error: %s" % e, file=sys.stderr)
         return False

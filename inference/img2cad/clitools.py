@@ -10,20 +10,7 @@ import socket
 import sys
 import time
 
-from freecad_img2cad import files, program
-
-
-def load_program(path):
-    """The validated program in the file at `path`, read as files.read_user_file allows (a
-    FIFO, a device or a folder is refused, not read); every error starts with the file name."""
-    try:
-        return program.loads(files.read_user_file(path, program.MAX_FILE_BYTES), source=str(path))
-    except files.UnreadableFile as e:
-        raise program.ProgramError(str(path), e.reason) from None
-    except program.ProgramError as e:
-        if e.path.startswith(str(path)):
-            raise
-        raise program.ProgramError("%s: %s" % (path, e.path), e.reason) from None
+from freecad_img2cad import program
 
 
 def load_programs(paths):
@@ -31,7 +18,7 @@ def load_programs(paths):
     loaded = []
     for path in paths:
         try:
-            loaded.append((path, load_program(path)))
+            loaded.append((path, program.load(path)))
         except program.ProgramError as e:
             print("error: %s" % e, file=sys.stderr)
     return loaded

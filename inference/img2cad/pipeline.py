@@ -13,6 +13,10 @@ is the nearest library program, stage 2's samples, then the other library progra
 and the order is revised by mask IoU (`rank`); fit full also fits the best one's camera and
 attributes (fit.fitting). `metadata.fit` records the IoU, the camera and what was done; with `fit` off,
 or without a mask, the prior order stands and `metadata.fit.status` says why.
+
+`Options.seed` seeds every random draw (stage 2's noise and guidance, the fit's CMA-ES), each
+from a generator of its own: the same photo and options give the same programs in any process,
+whatever ran before.
 """
 
 import contextlib
@@ -169,19 +173,19 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
     if not candidates:
         return [], report
     with timer("fit"):
-        ranked = rank(candidates, mask, options.fit, options.fitted, check, progress)
+        ranked = rank(candidates, mask, options.fit, options.fitted, check, progress, options.seed)
     return ranked, report
 
 
-def rank(candidates, mask, mode, fitted=1, check=None, progress=None):
+def rank(candidates, mask, mode, fitted=1, check=None, progress=None, seed=0):
     """The candidates ordered by how well they fit `mask`. Each is screened: drawn from its best
     camera and scored by mask IoU. The first candidate is the prior choice (the nearest library
     program, else stage 1's best) and another one replaces it only when its silhouette is
     better by CHALLENGER_MARGIN: on our benchmark a silhouette from one view, against a
     mask found by GrabCut, picks worse among similar programs than the image embedding does,
     and better among dissimilar ones. Mode full then fits the best `fitted` (camera and
-    attributes, fit.fitting), kept when the IoU gains FIT_GAIN. Mode off, or no mask, keeps
-    the order and says so in each program's metadata.fit."""
+    attributes, fit.fitting, the k-th best with seed + k), kept when the IoU gains FIT_GAIN.
+    Mode off, or no mask, keeps the order and says so in each program's metadata.fit."""
     progress = progress or (lambda *a, **k: None)
     if mode == "off" or mask is None or not mask.any():
         status = "off" if mode == "off" else "unfitted: the photo has no object mask"
@@ -201,7 +205,7 @@ def rank(candidates, mask, mode, fitted=1, check=None, progress=None):
     if mode == "full":
         for k, c in enumerate(candidates[:fitted]):
             screened = c.program.metadata["fit"]
-            done = fitting.fit(c.program, target, mode, [np.asarray(screened["camera"], float)], check, seed=k)
+            done = fitting.fit(c.program, target, mode, [np.asarray(screened["camera"], float)], check, seed=seed + k)
             if done.iou >= screened["iou"] + FIT_GAIN:
                 c.program = _with_metadata(done.program, c.program.metadata)
                 c.score += done.iou - screened["iou"]

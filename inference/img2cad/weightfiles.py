@@ -1,9 +1,9 @@
 """Reading shipped or trained weight files: a JSON metadata file beside a safetensors file.
 
 Both model stages keep their weights this way; the checks every loader needs (both files
-present, readable JSON of the right format, readable tensors) live here once, so a bad file
-gives the same kind of error — a `WeightsError` naming the file and the cause — whichever
-model it belongs to.
+present, readable JSON of the right format, readable tensors, the vocabulary the weights were
+trained with) live here once, so a bad file gives the same kind of error — a `WeightsError`
+naming the file and the cause — whichever model it belongs to.
 """
 
 import hashlib
@@ -46,6 +46,29 @@ def read_tensors(tensor_path):
         return load_file(tensor_path), header
     except (SafetensorError, OSError, ValueError) as e:
         raise WeightsError(tensor_path, "unreadable safetensors file (%s)" % e) from None
+
+
+def vocabulary_difference(stored, expected, noun="label"):
+    """None when the weights' vocabulary is the code's, entry for entry; else what differs, for an
+    error message. Weights index their vocabulary by position, so a swap matters: weights trained
+    with `seat` and `leg` swapped would read every seat as a leg."""
+    stored, expected = list(stored or ()), list(expected)
+    if stored == expected:
+        return None
+    if not stored:
+        return "the file records no %s vocabulary" % noun
+    moved = ["%s %d is %r in the file, %r here" % (noun, i, a, b)
+             for i, (a, b) in enumerate(zip(stored, expected)) if a != b]
+    only_file = [x for x in stored if x not in expected]
+    only_code = [x for x in expected if x not in stored]
+    parts = moved[:3] + (["%d more" % (len(moved) - 3)] if len(moved) > 3 else [])
+    if only_file:
+        parts.append("only in the file: %s" % ", ".join(map(repr, only_file[:5])))
+    if only_code:
+        parts.append("only here: %s" % ", ".join(map(repr, only_code[:5])))
+    if len(stored) != len(expected):
+        parts.append("%d %ss in the file, %d here" % (len(stored), noun, len(expected)))
+    return "; ".join(parts)
 
 
 def weights_id(name, config_hash, tensor_path):

@@ -158,15 +158,17 @@ class Problem:
 
     def _cma(self, z, free, budget, seed):
         """The best vector found by CMA-ES from `z`, moving its first `free` entries (diagonal
-        covariance: the entries are standardised and mostly independent)."""
+        covariance: the entries are standardised and mostly independent). Its draws come from a
+        generator of its own (the very stream cma's `seed` option gave), not numpy's global one,
+        which cma would reseed and which any other code in the process may advance."""
         import cma
 
         def cost(head):
             return self.objective(np.r_[head, z[free:]])
 
         es = cma.CMAEvolutionStrategy(z[:free], CMA_SIGMA, {
-            "popsize": POPULATION, "maxfevals": budget, "seed": seed + 1, "verbose": -9,
-            "bounds": [-3.0, 3.0], "CMA_diagonal": True})
+            "popsize": POPULATION, "maxfevals": budget, "randn": np.random.RandomState(seed + 1).randn,
+            "seed": np.nan, "verbose": -9, "bounds": [-3.0, 3.0], "CMA_diagonal": True})
         best = (cost(z[:free]), z[:free])
         while not es.stop():
             heads = es.ask()

@@ -35,7 +35,8 @@ def add_parsers(sub):
     s.add_argument("--time-limit", type=positive_seconds, default=service.DEFAULT_TIME_LIMIT,
                    help="seconds per request (default %(default)g)")
     s.add_argument("--structure-model", metavar="PATH", help="stage-1 weights (default: the shipped ones)")
-    s.add_argument("--assembler-model", metavar="PATH", help="stage-2 weights (default: the shipped ones)")
+    s.add_argument("--assembler-model", metavar="PATH", help="stage-2 weights: a folder holding assembler-<category>.json and .safetensors "
+                   "for each category, or one weights file (its own category only); default: the shipped ones")
     s.add_argument("--lazy", action="store_true", help="load the models on the first request, not at start")
     s.add_argument("--threads", type=int, default=DEFAULT_THREADS,
                    help="torch threads for the models (default %(default)s)")

@@ -246,7 +246,7 @@ def _converted(out, image):
     earlier run's damaged or foreign file is converted again)."""
     stem = os.path.join(out, program.stem(image))
     try:
-        clitools.load_program(stem + program.SUFFIX)
+        program.load(stem + program.SUFFIX)
     except program.ProgramError:
         return False
     return files.is_fcstd(stem + ".FCStd") and files.is_step(stem + ".step")

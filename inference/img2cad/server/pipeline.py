@@ -68,8 +68,9 @@ def predictor_loader(path):
 
 
 def assembler_loader(path):
-    """load(category) -> the stage-2 assembler of the weights stem `path` (None: the shipped
-    weights of that category)."""
+    """load(category) -> the stage-2 assembler of `path`: None (the shipped weights of that
+    category), a folder of per-category weights (its assembler-<category> ones) or one weights
+    file (its own category only: another one is a clear error naming the file)."""
     def load(category):
         from ..stage2.assembler import load_assembler
 

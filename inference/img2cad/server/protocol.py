@@ -74,7 +74,7 @@ def _load(line):
     (the parser's RecursionError would otherwise kill the thread, and deep values break later code)."""
     too_deep = RpcError(PARSE_ERROR, "not a JSON line: nested more than %d levels deep" % MAX_NESTING)
     try:
-        value = json.loads(line.decode("utf-8"), parse_constant=_reject_constant)
+        value = json.loads(line.decode("utf-8"), parse_constant=_reject_constant, object_pairs_hook=_unique_members)
     except (UnicodeDecodeError, ValueError) as e:
         raise RpcError(PARSE_ERROR, "not a JSON line: %s" % e) from None
     except RecursionError:
@@ -100,6 +100,16 @@ def _nested_deeper(value, limit):
 
 def _reject_constant(name):
     raise ValueError("%s is not JSON" % name)
+
+
+def _unique_members(pairs):
+    """An object whose members are named once each: with a repeated name, two JSON readers could
+    read two different requests (or programs) from one line."""
+    obj = dict(pairs)
+    if len(obj) != len(pairs):
+        names = [name for name, _ in pairs]
+        raise ValueError("the member %r appears more than once" % next(n for n in names if names.count(n) > 1))
+    return obj
 
 
 def result_line(request_id, result):

@@ -76,11 +76,13 @@ def default_mapper():
 
 
 def _normal_name(text):
-    """'Table Top (front) 2' -> ('table_top', 2); ('', None) when nothing is left."""
+    """'Table Top (front) 2' -> ('table_top', 2); ('', None) when nothing is left. A number of
+    more digits than any instance has is no instance (and int() refuses 4300 digits)."""
     words = PARENTHESES.sub(" ", text.lower())
     words = re.sub(r"[^a-z0-9_ ]+", " ", words)
     words = FILLER.sub(" ", words).split()
-    number = int(words.pop()) if len(words) > 1 and words[-1].isdigit() else None
+    numbered = len(words) > 1 and words[-1].isdigit() and len(words[-1]) <= len(str(program.MAX_PARTS))
+    number = int(words.pop()) if numbered else None
     words = [w for w in words if not w.isdigit()]
     return "_".join(words), number
 

@@ -6,8 +6,9 @@ A sequence is
     extrusion = { <SOL> (R | (L|A){1..}) } E:<extent type>
 so the category and the symmetry come first, then one block per part. `Grammar.allowed`
 lists the tokens that may follow a prefix: it enforces the category's label vocabulary,
-unused instance numbers, the size limits and a token budget, so a decode that follows
-it always ends with <EOS> inside `max_len` tokens.
+unused instance numbers, the size limits (its own and the program format's total of
+extrusions) and a token budget, so a decode that follows it always ends with <EOS> inside
+`max_len` tokens.
 """
 
 from dataclasses import dataclass
@@ -130,6 +131,7 @@ class Grammar:
         self.used = {}  # label -> set of instances
         self.label = None
         self.extrusions = self.loops = self.curves = 0
+        self.total_extrusions = 0
         v = vocab.id
         self._ids = {name: v(name) for name in (BOS, EOS, SOL, CUT, CIRCLE) + CURVES}
         self._extents = [v("E:" + t) for t in program.EXTENT_TYPES]
@@ -148,8 +150,8 @@ class Grammar:
         return self.state == _DONE
 
     def _labels(self):
-        if self.parts >= self.limits.max_parts:
-            return []
+        if self.parts >= self.limits.max_parts or self.total_extrusions >= program.MAX_EXTRUSIONS_TOTAL:
+            return []  # a new part brings an extrusion
         return [self.vocab.id("label:" + label) for label in program.VOCABULARY[self.category]
                 if len(self.used.get(label, ())) < self.limits.max_instances]
 
@@ -177,7 +179,8 @@ class Grammar:
         if s == _CIRCLE:
             return more_loops + self._extents
         if s == _E:
-            more = [ids[CUT], ids[SOL]] if self.extrusions < lim.max_extrusions else []
+            room = self.extrusions < lim.max_extrusions and self.total_extrusions < program.MAX_EXTRUSIONS_TOTAL
+            more = [ids[CUT], ids[SOL]] if room else []
             return more + self._labels() + [ids[EOS]]
         return []
 
@@ -200,6 +203,7 @@ class Grammar:
         elif kind == _SOL:
             if self.state in (_INST, _CUT, _E):  # a new extrusion begins
                 self.extrusions = 1 if self.state == _INST else self.extrusions + 1
+                self.total_extrusions += 1
                 self.loops = 0
             self.loops += 1
             self.curves = 0

@@ -15,6 +15,7 @@ attribute paths to their standard deviation over the valid samples;
 """
 
 import logging
+import os
 
 import numpy as np
 
@@ -115,7 +116,12 @@ def _uncertainty(structure, values):
 
 
 def load_assembler(path=None, category=None):
-    """The assembler of `path` (a weights stem), or the shipped default weights of `category`."""
+    """The assembler of `path` — a weights stem (or its .json or .safetensors), or a folder of
+    per-category weights, whose `category` ones are taken — or the shipped weights of `category`."""
+    if path is not None and os.path.isdir(path):
+        if category is None:
+            raise ValueError("a folder of assembler weights needs a category to choose from it")
+        path = weights.stem_in_folder(path, category)
     if path is None:
         if category is None:
             raise ValueError("load_assembler needs a weights path or a category")

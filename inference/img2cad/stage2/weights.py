@@ -1,17 +1,19 @@
 """Assembler weight files: `<stem>.safetensors` (tensors) + `<stem>.json` (model config, per-category
 standardisation tables, flow shift, how they were trained, a git-independent config hash).
 
-A missing file, a file of another model or a config that does not fit the tensors is a
-`WeightsError` naming the file and the mismatch, never a half-loaded model.
+A missing file, a file of another model, weights trained with another label vocabulary or a
+config that does not fit the tensors is a `WeightsError` naming the file and the mismatch,
+never a half-loaded model. Weights are per category: `stem_in_folder` finds a category's in a
+folder of them (what `--assembler-model DIR` gives).
 """
 
 import hashlib
 import json
 import os
 
-from freecad_img2cad import files
+from freecad_img2cad import files, program
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors, weights_id
+from ..weightfiles import WeightsError, read_metadata, read_tensors, vocabulary_difference, weights_id
 from . import encoding
 from .model import ModelConfig, TrAssembler
 
@@ -28,6 +30,18 @@ def config_hash(model, standardiser, shift):
 
 def default_stem(category):
     return os.path.join(WEIGHTS_DIR, "assembler-%s" % category)
+
+
+def stem_in_folder(folder, category):
+    """The stem of `category`'s weights in a folder of per-category weights (assembler-<category>
+    .json and .safetensors, as `img2cad train assembler` names them), or a WeightsError saying
+    which are there."""
+    stem = os.path.join(folder, "assembler-%s" % category)
+    if os.path.isfile(stem + ".json") and os.path.isfile(stem + ".safetensors"):
+        return stem
+    present = sorted(c for c in program.CATEGORIES if os.path.isfile(os.path.join(folder, "assembler-%s.json" % c)))
+    raise WeightsError(stem + ".json", "the folder has no %s weights (assembler-%s.json and .safetensors); "
+                       "it has weights for: %s" % (category, category, ", ".join(present) or "no category"))
 
 
 def save(stem, model, standardiser, shift, extra):
@@ -62,7 +76,9 @@ def load(stem, category=None):
     except (KeyError, TypeError, ValueError) as e:
         raise WeightsError(meta_path, "malformed metadata (%s)" % e) from None
     if category is not None and config.category != category:
-        raise WeightsError(meta_path, "weights are for category %s, not %s" % (config.category, category))
+        raise WeightsError(meta_path, "weights are for category %s, not %s (to serve every category, give a folder "
+                           "of per-category weights, assembler-<category>.json)" % (config.category, category))
+    _check_vocabulary(config, meta_path)
     digest = config_hash(meta["model"], meta["standardiser"], meta["shift"])
     if digest != meta.get("config_hash"):
         raise WeightsError(meta_path, "config hash %s does not match its contents (%s)" % (meta.get("config_hash"), digest))
@@ -78,3 +94,17 @@ def load(stem, category=None):
     model.eval()
     meta["id"] = weights_id(os.path.basename(stem), digest, tensor_path)
     return model, standardiser, shift, meta
+
+
+def _check_vocabulary(config, meta_path):
+    """The part labels the weights were trained with must be the code's, in the same order: the
+    model knows a label only by its index."""
+    expected = program.VOCABULARY.get(config.category)
+    if expected is None:
+        raise WeightsError(meta_path, "unknown category %r (expected one of: %s)"
+                           % (config.category, ", ".join(program.CATEGORIES)))
+    difference = vocabulary_difference(config.vocabulary, expected)
+    if difference:
+        raise WeightsError(meta_path, "the %s labels the weights were trained with differ from "
+                           "freecad_img2cad.program.VOCABULARY: %s; retrain them, or restore the vocabulary"
+                           % (config.category, difference))
