@@ -28,7 +28,7 @@ import re
 from dataclasses import dataclass, replace
 from typing import Optional
 
-from . import attachments, program
+from . import attachments, dimensions, program
 
 MODEL_SHEET = "Params_model"
 SCALE_ALIAS = "scale"
@@ -103,12 +103,15 @@ class Plan:
     parts: tuple  # PartSheet, aligned with program.parts
     shifts: tuple = ()  # per part: (x, y, z) expressions of its move in program mm, or None when it stays
     unbound: tuple = ()  # the attachments no formula keeps, and why
+    named: tuple = ()  # dimensions.Dimension: the model sheet's named inputs (seat_height, top_width)
 
     @property
     def model_cells(self):
+        named = tuple(Cell(d.name, d.label, d.value, (), row=FIRST_ROW + 2 + k, note=_drives_note(self, d))
+                      for k, d in enumerate(self.named))
         return (Cell(SCALE_ALIAS, "scale (multiplies every length; must be above 0)", 1.0, (), row=FIRST_ROW),
                 Cell(GUARDED_SCALE_ALIAS, "scale used by the sketches and extrusions (an error unless scale > 0)",
-                     1.0, (), formula="=%s > 0 ? %s : 1 / 0" % (SCALE_ALIAS, SCALE_ALIAS), row=FIRST_ROW + 1))
+                     1.0, (), formula="=%s > 0 ? %s : 1 / 0" % (SCALE_ALIAS, SCALE_ALIAS), row=FIRST_ROW + 1)) + named
 
     def shift(self, part_index):
         """The placement expression that moves a part's App::Part to keep its contacts, or None."""
@@ -176,20 +179,48 @@ def plan(prog, sheet_names=None, model_sheet=MODEL_SHEET, tol=LINK_TOL, contacts
     kept.spans()
     kept.flatten()
     shifts = tuple(_shift_texts(kept, i, sheets[i]) for i in range(len(prog.parts)))
-    parts = []
-    for i, (part, (cells, extrusions)) in enumerate(zip(prog.parts, own)):
-        master = None
+    formed = []
+    for i, (part, (cells, _)) in enumerate(zip(prog.parts, own)):
         if i in linked:
-            master = prog.parts[linked[i].master]
-            cells = _linked(cells, linked[i], part, master)
-        cells = [_kept(c, i, kept) for c in cells]
+            cells = _linked(cells, linked[i], part, prog.parts[linked[i].master])
+        formed.append([_kept(c, i, kept) for c in cells])
+    named, driven = _named(prog, formed, own, contacts or (), linked, model_sheet)
+    parts = []
+    for i, (part, cells, (_, extrusions)) in enumerate(zip(prog.parts, formed, own)):
+        master = prog.parts[linked[i].master] if i in linked else None
+        cells = [replace(c, formula=driven[(i, c.alias)][0], note=driven[(i, c.alias)][1])
+                 if (i, c.alias) in driven else c for c in cells]
         cells = tuple(replace(c, row=FIRST_ROW + k) for k, c in enumerate(cells))
         parts.append(PartSheet(part.name, sheets[i], cells, extrusions, master.name if master else None))
-    aliases = [c.alias for p in parts for c in p.cells]
+    aliases = [c.alias for p in parts for c in p.cells] + [d.name for d in named]
     bad = [a for a in aliases if not is_safe_alias(a)]
     if bad:
         raise ValueError("planned aliases FreeCAD would reject: %s" % ", ".join(bad[:5]))
-    return Plan(model_sheet, tuple(parts), shifts, tuple(kept.unbound))
+    return Plan(model_sheet, tuple(parts), shifts, tuple(kept.unbound), tuple(named))
+
+
+def _named(prog, formed, own, contacts, linked, model_sheet):
+    """(dimensions, (part, alias) -> (formula, note)): the named inputs and the part cells they drive
+    (a cell two names drive sums their terms)."""
+    parts = [dimensions.PartCells(e, frozenset(c.alias for c in cells if c.formula))
+             for cells, (_, e) in zip(formed, own)]
+    turned = frozenset(link.master for link in linked.values() if link.turn is not None)
+    named = dimensions.derive(prog, parts, contacts, {i: link.master for i, link in linked.items()}, turned)
+    merged = {}
+    for d in named:
+        for i, alias, coefficients, value in d.drives:
+            terms = merged.setdefault((i, alias), ({}, value))[0]
+            for name, k in coefficients.items():
+                terms[name] = terms.get(name, 0.0) + k
+    driven = {key: (dimensions.formula((key[0], key[1], terms, value), named, model_sheet),
+                    "follows %s" % ", ".join(sorted(terms)))
+              for key, (terms, value) in merged.items()}
+    return named, driven
+
+
+def _drives_note(plan, dimension):
+    """Column C of a named cell: the parts it drives (their copies follow them)."""
+    return "drives %s" % ", ".join(dict.fromkeys(plan.parts[i].part for i, _, _, _ in dimension.drives))
 
 
 def _kept(cell, i, kept):

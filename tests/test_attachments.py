@@ -113,12 +113,16 @@ def test_malformed_dicts_are_refused_with_their_path(item, path):
 def evaluate(plan, values):
     """Every cell's value with the formulas evaluated (refs "Sheet.alias"), a dict by ref."""
     cells = {"%s.%s" % (p.sheet, c.alias): c for p in plan.parts for c in p.cells}
+    cells.update({"%s.%s" % (plan.model_sheet, c.alias): c for c in plan.model_cells if not c.formula})  # named inputs
     done = {}
 
     def value(ref):
         if ref not in done:
             cell = cells[ref]
-            done[ref] = values.get(ref, cell.value) if not cell.formula else expression(cell.formula[1:])
+            if ref in values:  # a typed number replaces a formula, as in FreeCAD
+                done[ref] = values[ref]
+            else:
+                done[ref] = cell.value if not cell.formula else expression(cell.formula[1:])
         return done[ref]
 
     def expression(text):

@@ -56,6 +56,7 @@ def sample_program():
 def evaluate(plan, formula, part_index):
     """Value of a planned formula, with cells looked up in the plan (trig in degrees, as in FreeCAD)."""
     cells = {"%s.%s" % (p.sheet, c.alias): c for p in plan.parts for c in p.cells}
+    cells.update({"%s.%s" % (plan.model_sheet, d.name): parameters.Cell(d.name, d.label, d.value, ()) for d in plan.named})
     own = {c.alias: c for c in plan.parts[part_index].cells}
 
     def value(name):

@@ -409,7 +409,7 @@ class Links(FreeCADCase):
         self.assertAlmostEqual(after[0].YMin - before[0].YMin, 30, delta=1e-6)
         self.assertAlmostEqual(after[1].YMin - before[1].YMin, 30, delta=1e-6)  # its mirror image follows
         self.assertSameBox(after[2], before[2])  # the rear stretcher is no image of it: it stays
-        self.assertFalse(model.sheets["stretcher_2"].getContents("stretcher_2_e0_oy").startswith("="))
+        self.assertNotIn("Params_stretcher", model.sheets["stretcher_2"].getContents("stretcher_2_e0_oy"))
 
     def test_a_zero_or_negative_scale_is_refused_and_undone_by_setting_it_back(self):
         prog = load_example("chair")

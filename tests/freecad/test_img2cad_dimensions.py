@@ -1,0 +1,125 @@
+"""Named dimensions of Params_model drive the shapes (run under freecadcmd).
+
+Each test builds an example, types a new value into one named cell of the model sheet, and
+measures the parts' shapes: what the name sets moves by the edit, what sits on it follows, and
+every contact that touched as built still touches (distToShape within CONTACT_TOL).
+"""
+
+from freecad_img2cad import readback
+from test_img2cad_attachments import ContactCase, contacts
+from test_img2cad_builder import load_example, part_shape, reference_part
+
+
+class NamedDimensionCase(ContactCase):
+    def box(self, model, name):
+        return part_shape(model, name).BoundBox
+
+    def edited(self, example, name, change):
+        """The model of `example` after `name` grew by `change` mm, and its contacts as built."""
+        model = self.build(load_example(example))
+        pairs = contacts(model)
+        value = model.model_sheet.get(name)
+        self.set_cell(model, None, name, value + change)
+        self.assertContactsHeld(model, pairs, "%s + %g" % (name, change))
+        return model
+
+    def assertReadsBack(self, model):
+        """The edited model reads back into a program whose parts rebuild the shapes the model shows."""
+        prog = readback.model_program(model)
+        for part in prog.parts:
+            shape, rebuilt = part_shape(model, part.name), reference_part(part)
+            self.assertSameVolume(rebuilt.Volume, shape.Volume)
+            self.assertSameBox(rebuilt.BoundBox, shape.BoundBox)
+
+
+class ChairDimensions(NamedDimensionCase):
+    def test_seat_height_lifts_the_seat_and_back_on_longer_legs(self):
+        before = self.build(load_example("chair"))
+        seat, back, leg = (self.box(before, n) for n in ("seat_0", "back_0", "leg_3"))
+        model = self.edited("chair", "seat_height", 50)
+        self.assertAlmostEqual(self.box(model, "seat_0").ZMax, seat.ZMax + 50, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "back_0").ZMax, back.ZMax + 50, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "back_0").ZMin, back.ZMin + 50, delta=1e-6)
+        for k in range(4):
+            self.assertAlmostEqual(self.box(model, "leg_%d" % k).ZLength, leg.ZLength + 50, delta=1e-6)
+        self.assertReadsBack(model)
+
+    def test_a_wider_seat_keeps_the_legs_at_its_corners(self):
+        before = self.build(load_example("chair"))
+        seat = self.box(before, "seat_0")
+        inset = [self.box(before, "leg_%d" % k).XMin - seat.XMin for k in (0, 2)]
+        model = self.edited("chair", "seat_width", 60)
+        wider = self.box(model, "seat_0")
+        self.assertAlmostEqual(wider.XLength, seat.XLength + 60, delta=1e-6)
+        for k, gap in zip((0, 2), inset):
+            self.assertAlmostEqual(self.box(model, "leg_%d" % k).XMin - wider.XMin, gap, delta=1e-6)
+        for left, right in ((0, 1), (2, 3)):
+            self.assertMirrorImage(model, "leg_%d" % left, "leg_%d" % right, (1, 0, 0))
+        self.assertReadsBack(model)
+
+    def test_back_height_raises_only_the_backrest_top(self):
+        before = self.build(load_example("chair"))
+        back = self.box(before, "back_0")
+        model = self.edited("chair", "back_height", 40)
+        self.assertAlmostEqual(self.box(model, "back_0").ZMax, back.ZMax + 40, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "back_0").ZMin, back.ZMin, delta=1e-6)
+
+
+class TableDimensions(NamedDimensionCase):
+    def test_height_lifts_the_top_on_a_longer_pedestal(self):
+        before = self.build(load_example("pedestal_table"))
+        top = self.box(before, "top_0")
+        model = self.edited("pedestal_table", "height", 40)
+        self.assertAlmostEqual(self.box(model, "top_0").ZMax, top.ZMax + 40, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "top_0").ZLength, top.ZLength, delta=1e-6)
+        self.assertReadsBack(model)
+
+    def test_a_thicker_top_keeps_the_height(self):
+        before = self.build(load_example("pedestal_table"))
+        top = self.box(before, "top_0")
+        model = self.edited("pedestal_table", "top_thickness", 10)
+        self.assertAlmostEqual(self.box(model, "top_0").ZMax, top.ZMax, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "top_0").ZLength, top.ZLength + 10, delta=1e-6)
+
+    def test_top_diameter_widens_the_round_top(self):
+        before = self.build(load_example("pedestal_table"))
+        top = self.box(before, "top_0")
+        model = self.edited("pedestal_table", "top_diameter", 100)
+        self.assertAlmostEqual(self.box(model, "top_0").XLength, top.XLength + 100, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "top_0").YLength, top.YLength + 100, delta=1e-6)
+
+
+class CabinetDimensions(NamedDimensionCase):
+    def test_height_lifts_the_top_on_taller_sides(self):
+        before = self.build(load_example("cabinet"))
+        top, side = self.box(before, "top_0"), self.box(before, "side_panel_1")
+        model = self.edited("cabinet", "height", 100)
+        self.assertAlmostEqual(self.box(model, "top_0").ZMax, top.ZMax + 100, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "side_panel_1").ZLength, side.ZLength + 100, delta=1e-6)
+        self.assertReadsBack(model)
+
+    def test_a_shelf_moves_between_the_sides(self):
+        before = self.build(load_example("cabinet"))
+        shelf = self.box(before, "shelf_0")
+        model = self.edited("cabinet", "shelf_0_height", -120)
+        self.assertAlmostEqual(self.box(model, "shelf_0").ZMin, shelf.ZMin - 120, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "shelf_0").XLength, shelf.XLength, delta=1e-6)
+
+    def test_width_widens_the_carcass_and_what_spans_it(self):
+        before = self.build(load_example("cabinet"))
+        top, shelf = self.box(before, "top_0"), self.box(before, "shelf_0")
+        model = self.edited("cabinet", "width", 80)
+        self.assertAlmostEqual(self.box(model, "top_0").XLength, top.XLength + 80, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "shelf_0").XLength, shelf.XLength + 80, delta=1e-6)
+
+    def test_thicker_panels_keep_the_outside_width(self):
+        before = self.build(load_example("cabinet"))
+        sides, shelf = [self.box(before, "side_panel_%d" % k) for k in (0, 1)], self.box(before, "shelf_0")
+        model = self.edited("cabinet", "panel_thickness", 6)
+        for k, side in enumerate(sides):
+            got = self.box(model, "side_panel_%d" % k)
+            self.assertAlmostEqual(got.XLength, side.XLength + 6, delta=1e-6)
+            self.assertAlmostEqual(max(abs(got.XMin), abs(got.XMax)), max(abs(side.XMin), abs(side.XMax)), delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "shelf_0").XLength, shelf.XLength - 12, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "shelf_0").ZLength, shelf.ZLength + 6, delta=1e-6)
+        self.assertReadsBack(model)
