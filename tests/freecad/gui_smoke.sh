@@ -4,6 +4,7 @@
 # Passes only if FreeCAD exits 0 within the time limit AND the script's result file says ok
 # (FreeCAD's exit code alone proves nothing). Uses $FREECAD_USER_HOME when set (scripts/test.sh
 # links the checkout there as Mod/Img2CAD), else a scratch one with that link.
+# Then tests/freecad/gui_edits.py imports each example and edits its cells (screenshots in edits/).
 # Then, when the shipped weights exist, tests/freecad/gui_panel.py drives the Image to CAD panel.
 # Keeps the screenshots when IMG2CAD_SMOKE_OUT names a folder (the panel's in its panel/).
 set -uo pipefail
@@ -47,6 +48,8 @@ status=0
 # the chair program on the command line: FreeCAD must open it with the Img2CAD importer
 run_gui "gui smoke" "$root/tests/freecad/gui_smoke.py" "$IMG2CAD_SMOKE_OUT" "$limit" \
   "$root/examples/chair.img2cad.json" || status=1
+# each example imported and edited through its spreadsheet cells, contacts and symmetry checked
+run_gui "gui edits" "$root/tests/freecad/gui_edits.py" "$IMG2CAD_SMOKE_OUT/edits" "${IMG2CAD_EDITS_TIMEOUT:-120}" || status=1
 # The Image to CAD panel needs the shipped model weights (stage 1 and the chair assembler).
 weights="$root/inference/img2cad/weights"
 if [ -f "$weights/structure-builtin.safetensors" ] && [ -f "$weights/assembler-chair.safetensors" ]; then
