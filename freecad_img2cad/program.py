@@ -72,6 +72,7 @@ MAX_ANGLE = 360.0
 # Where a predicted program came from and how well it fits its photo (metadata.candidate, .fit).
 CANDIDATE_FIELDS = {"source": str, "id": str, "rank": float}
 FIT_FIELDS = {"status": str, "mode": str, "iou": float, "start_iou": float, "camera": list, "evaluations": float}
+REGULARISED_FIELDS = {"status": str, "copies": float, "values": float, "gaps": float, "iou": float, "iou_before": float}
 MAX_ORDER = 64
 UNIT_TOL = 1.0e-12  # a direction this close to unit length is one
 CLOSE_TOL = 1.0e-6  # loop closure tolerance, relative to the loop's size; the reader closes such gaps exactly
@@ -500,7 +501,8 @@ class _Reader:
     def metadata(self, d, path):
         if not isinstance(d, dict):
             raise ProgramError(path, "must be an object")
-        self._fields(d, path, {"source_image", "models", "uncertainty", "note", "candidate", "fit"}, required=set())
+        self._fields(d, path, {"source_image", "models", "uncertainty", "note", "candidate", "fit", "regularised"},
+                     required=set())
         out = {}
         for key in ("source_image", "note"):
             if key in d:
@@ -530,6 +532,8 @@ class _Reader:
             out["candidate"] = self._record(d["candidate"], path + ".candidate", CANDIDATE_FIELDS)
         if "fit" in d:
             out["fit"] = self._record(d["fit"], path + ".fit", FIT_FIELDS)
+        if "regularised" in d:
+            out["regularised"] = self._record(d["regularised"], path + ".regularised", REGULARISED_FIELDS)
         return out
 
     def _record(self, d, path, fields):

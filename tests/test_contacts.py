@@ -197,3 +197,30 @@ def test_a_chair_is_repaired_in_milliseconds():
         contacts.repair(lifted)
         timings.append(time.perf_counter() - start)
     assert sorted(timings)[1] < 0.2  # typically 10-30 ms; generous for a loaded machine
+
+
+def _mirrored_pair():
+    """A bracket at x = -100 and its mirror image about x = 0 (the profile mirrored: its vertices in reverse order)."""
+    outline = ((0.0, 0.0), (40.0, 0.0), (40.0, 10.0), (10.0, 30.0), (0.0, 30.0))
+
+    def part(instance, points):
+        loop = program.Loop(points[-1], tuple(program.Line(p) for p in points))
+        e = program.Extrusion(program.Plane((-100.0 if instance == 0 else 100.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                              program.Profile(loop, ()), program.Extent("one_sided", 20.0), "new")
+        return program.Part("leg", instance, (e,))
+
+    mirrored = tuple((-x, y) for x, y in reversed(outline))
+    return program.Program("table", (part(0, outline), part(1, mirrored)))
+
+
+def test_a_change_of_a_first_instance_keeps_its_mirrored_copy_with_a_reversed_profile_linked():
+    prog = _mirrored_pair()
+    assert [p.master for p in parameters.plan(prog).parts] == [None, "leg_0"]
+    links = contacts._Links(prog)
+    delta = np.zeros(len(contacts._numbers(prog.parts[0])))
+    delta[8 + 2 * 1] = 5.0  # the first instance's vertex (40, 0) moves 5 mm along u
+    spread = links.spread(0, delta)
+    parts = [contacts._with_numbers(p, contacts._numbers(p) + spread.get(i, 0.0)) for i, p in enumerate(prog.parts)]
+    changed = dataclasses.replace(prog, parts=tuple(parts))
+    assert parts[0].extrusions[0].profile.outer.curves[1].end == (45.0, 0.0)
+    assert [p.master for p in parameters.plan(changed).parts] == [None, "leg_0"]

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from freecad_img2cad import program, structure
+from freecad_img2cad import program, regularise, structure
 
 from .fit import contacts, fitting, viewpoint
 from .stage2 import TEMPERATURE
@@ -34,6 +34,7 @@ from .stage2 import TEMPERATURE
 FIT_MODES = ("off", "fast", "full")  # fast: screen and rank; full: also fit the best candidate's attributes
 CHALLENGER_MARGIN = 0.08  # mask IoU another candidate needs over the prior choice to replace it
 FIT_GAIN = 0.02  # mask IoU an attribute fit must gain to be kept
+REGULARISE_MARGIN = 0.01  # mask IoU regularising may lose before the unregularised program is kept
 SOURCES = ("structure", "library", "library-structure")
 
 
@@ -50,6 +51,7 @@ class Options:
     fit: str = "fast"
     fitted: int = 1  # candidates (best screened first) whose attributes mode full fits
     sources: tuple = SOURCES
+    regularise: bool = True  # regularise the returned programs (freecad_img2cad.regularise); off: as fitted
 
 
 @dataclass
@@ -174,6 +176,10 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
         return [], report
     with timer("fit"):
         ranked = rank(candidates, mask, options.fit, options.fitted, check, progress, options.seed)
+    if options.regularise:
+        with timer("regularise"):
+            target = fitting.target(mask) if mask is not None and mask.any() and options.fit != "off" else None
+            ranked = [regularised(c, target, check) for c in ranked]
     return ranked, report
 
 
@@ -269,6 +275,23 @@ def repaired(candidate):
     prog, report = contacts.repair(candidate.program)
     candidate.program = _with_metadata(prog, candidate.program.metadata)
     candidate.notes.extend(report.get("changes", ()))
+    return candidate
+
+
+def regularised(candidate, target=None, check=None):
+    """The candidate regularised (freecad_img2cad.regularise) for a model structured like the
+    examples; with a `target` mask its IoU is scored again from its fitted camera, and the
+    unregularised program kept when that IoU drops by more than REGULARISE_MARGIN.
+    `metadata.regularised` records the counts, the IoUs and its status (kept, undone, unchanged)."""
+    prog, counts = regularise.regularise(candidate.program)
+    record = dict(counts, status="kept" if prog is not candidate.program else "unchanged")
+    fit = candidate.program.metadata.get("fit", {})
+    if target is not None and record["status"] == "kept" and "camera" in fit:
+        iou, _ = fitting.screen(prog, target, [np.asarray(fit["camera"], float)], check)
+        record.update(iou_before=fit["iou"], iou=round(iou, 4))
+        if iou < fit["iou"] - REGULARISE_MARGIN:
+            prog, record["status"] = candidate.program, "undone: the mask IoU dropped"
+    candidate.program = _with_metadata(prog, dict(candidate.program.metadata, regularised=record))
     return candidate
 
 

@@ -39,7 +39,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from freecad_img2cad import parameters, program
+from freecad_img2cad import program, regularise
 
 TOLERANCE = 0.05  # gaps up to this share of the object's largest side are closed
 FLOOR_FACTOR = 2.0  # ground parts this many tolerances of the height above (or below) z = 0 go to it
@@ -578,35 +578,31 @@ def _rotation(deg):
 
 
 class _Links:
-    """Which numbers of which parts follow which: a copy's number follows its first instance's
-    when parameters.plan would write it as a formula (equal, negated, or turned about z)."""
+    """Which numbers of which parts follow which, as `parameters.links` links them: a copy's number
+    follows a number of its first instance (equal or negated; a mirrored profile's in reverse
+    order) when parameters.plan writes it as a formula, and a turned copy's origins turn with it."""
 
     def __init__(self, prog):
-        masters = parameters._masters(prog)
-        centre = parameters._rotation_centre(prog.symmetry)
-        tol = parameters.LINK_TOL
-        self.master = {i: masters.get(i, i) for i in range(len(prog.parts))}
+        links, planned = regularise.copy_links(prog)
+        self.master = {i: links[i].master if i in links else i for i in range(len(prog.parts))}
         self.parts = prog.parts
         self.members = {}
         self.signs = {}  # copy -> +1 / -1 / 0 (its own) per number
+        self.sources = {}  # copy -> the index of the first instance's number each of its numbers follows
         self.turns = {}  # copy -> (turn in degrees, origin offsets of its turned extrusions)
         for i, m in self.master.items():
             self.members.setdefault(m, []).append(i)
             if i == m:
                 continue
-            pm, pc = prog.parts[m], prog.parts[i]
-            vm, vc = _numbers(pm), _numbers(pc)
-            scale = tol * np.maximum(1.0, np.maximum(np.abs(vm), np.abs(vc)))
-            negated = (np.abs(vc + vm) <= scale) & (np.abs(vm) > tol * np.maximum(1.0, np.abs(vm)))
-            signs = np.where(np.abs(vc - vm) <= scale, 1.0, np.where(negated, -1.0, 0.0))
-            turn = parameters._turn(pm, pc, tol)
-            turned = [o for o, em, ec in zip(_origin_offsets(pc), pm.extrusions, pc.extrusions)
-                      if turn is not None and parameters._turned(em, ec, turn, centre, tol)]
-            for o in turned:
-                signs[o:o + 2] = 0.0
-                signs[o + 3] = 1.0  # the yaw turns with the master's
-            self.signs[i] = signs
-            self.turns[i] = (turn, turned)
+            copy_index = _number_index(planned.parts[i].extrusions)
+            master_index = _number_index(planned.parts[m].extrusions)
+            count = len(_numbers(prog.parts[i]))
+            signs, sources = np.zeros(count), np.arange(count)
+            for alias, (source, sign) in regularise.follows(links[i]).items():
+                signs[copy_index[alias]], sources[copy_index[alias]] = sign, master_index[source]
+            turned = _origin_offsets(prog.parts[i]) if links[i].turn is not None else []
+            self.signs[i], self.sources[i] = signs, sources
+            self.turns[i] = (links[i].turn, turned)
 
     def shared_axes(self, group):
         """(3,) 1 for each world axis on which a rigid shift keeps the links among `group`'s parts: 0
@@ -641,11 +637,11 @@ class _Links:
                 first[o:o + 2] = _rotation(-turn) @ delta[o:o + 2]
                 own[o:o + 2] = 0.0
             linked = self.signs[index] != 0
-            first[linked] = (self.signs[index] * delta)[linked]
+            first[self.sources[index][linked]] = (self.signs[index] * delta)[linked]
             own[linked] = 0.0
         out = {}
         for c in self.members[m]:
-            change = first.copy() if c == m else self.signs[c] * first
+            change = first.copy() if c == m else self.signs[c] * first[self.sources[c]]
             if c != m:
                 turn, turned = self.turns[c]
                 for o in turned:
@@ -655,6 +651,23 @@ class _Links:
             if np.any(change != 0.0):
                 out[c] = change
         return out
+
+
+def _number_index(extrusions):
+    """alias -> index in `_numbers` of a part's cells (parameters.ExtrusionCells per extrusion)."""
+    out = {}
+    k = 0
+    for e in extrusions:
+        for key in ("ox", "oy", "oz", "yaw", "pitch", "roll", "d1", "d2"):
+            if key in e.aliases:
+                out[e.aliases[key]] = k
+            k += 1
+        for loop in e.loops:
+            for curve in loop:
+                for alias in curve.aliases.values():
+                    out[alias] = k
+                    k += 1
+    return out
 
 
 # ----------------------------------------------------------------------------- the scene
