@@ -8,7 +8,7 @@ import torch
 
 from cli_runner import generate_dataset
 from cli_runner import run_cli as run
-from freecad_img2cad import structure
+from freecad_img2cad import program, structure
 from img2cad.stage1 import predictor
 
 TINY = ["--width", "32", "--layers", "1", "--ffn", "32", "--batch", "4", "--size", "32"]
@@ -102,7 +102,7 @@ def test_missing_and_mismatched_weights_name_the_file(trained, tmp_path):
         (tmp_path / "w.json").write_text(json.dumps(cfg))
 
     write(dict(config, tokens=config["tokens"][:-1]))
-    with pytest.raises(predictor.WeightsError, match="w.json: its token vocabulary"):
+    with pytest.raises(predictor.WeightsError, match="w.json: the tokens the weights were trained with differ"):
         predictor.load_predictor("builtin", str(weights))
     wider = dict(config, model=dict(config["model"], width=48))
     write(wider)
@@ -134,3 +134,17 @@ def test_evaluate_reports_every_category_and_view_kind(trained, tmp_path):
     assert set(report["observable"]) == set(report["groups"])
     for group, seen in report["observable"].items():
         assert seen["n"] == round(seen["share"] * report["groups"][group]["n"])
+
+
+def test_shipped_weights_refuse_a_vocabulary_with_two_labels_swapped(monkeypatch):
+    if not os.path.exists(predictor.DEFAULT_WEIGHTS):
+        pytest.skip("no shipped structure weights in this checkout")
+    chair = list(program.VOCABULARY["chair"])
+    seat, leg = chair.index("seat"), chair.index("leg")
+    chair[seat], chair[leg] = "leg", "seat"  # the probe of issue 19: every seat would be predicted as a leg
+    monkeypatch.setitem(program.VOCABULARY, "chair", tuple(chair))
+    with pytest.raises(predictor.WeightsError) as err:
+        predictor.load_predictor("builtin")
+    message = str(err.value)
+    assert message.startswith(predictor.config_path(predictor.DEFAULT_WEIGHTS) + ": the tokens the weights")
+    assert "is 'label:seat' in the file, 'label:leg' here" in message

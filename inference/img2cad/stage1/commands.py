@@ -16,13 +16,20 @@ def add_train_arguments(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--lr", type=float, default=1e-3)
-    p.add_argument("--size", type=int, default=64, help="model input size in pixels (a multiple of 8)")
+    p.add_argument("--encoder", default="cnn", choices=("cnn", "efficientnet-lite0"),
+                   help="the image side: a CNN learned from scratch, or an adapter over the frozen "
+                        "EfficientNet-Lite0's cached features (run `img2cad data features` on each dataset first)")
+    p.add_argument("--size", type=int, default=None,
+                   help="model input size in pixels (a multiple of 8; default 64; efficientnet-lite0: 224 only)")
     p.add_argument("--width", type=int, default=128, help="transformer width")
     p.add_argument("--layers", type=int, default=3, help="decoder layers")
     p.add_argument("--ffn", type=int, default=256, help="decoder feed-forward size")
     p.add_argument("--eval-every", type=int, default=500, metavar="STEPS")
     p.add_argument("--category", default="all", choices=("all", "chair", "table", "storagefurniture"))
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--cpu-seconds", type=float, default=None, metavar="S",
+                   help="also stop when the training steps have used S seconds of process CPU time "
+                        "(validation and loading not counted); the cosine decay follows the budget")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
     p.add_argument("--init", default=None, metavar="WEIGHTS",
                    help="start from these .safetensors weights (same decoder; the image size may differ)")
@@ -35,8 +42,9 @@ def command_line(args):
     words = ["img2cad", "train", "structure"]
     for path in args.data:
         words += ["--data", path]
-    for name in ("out", "steps", "seed", "batch", "lr", "size", "width", "layers", "ffn", "eval_every", "category",
-                 "threads", "precision") + (("init",) if args.init else ()):
+    optional = tuple(name for name in ("cpu_seconds", "init") if getattr(args, name) is not None)
+    for name in ("out", "steps", "seed", "batch", "lr", "encoder", "size", "width", "layers", "ffn", "eval_every",
+                 "category", "threads", "precision") + optional:
         words += ["--" + name.replace("_", "-"), str(getattr(args, name))]
     return " ".join(shlex.quote(w) for w in words + (["--resume"] if args.resume else []))
 
@@ -44,8 +52,18 @@ def command_line(args):
 def main(args):
     from .. import distributed
     from ..data import dataset
+    from ..features.efficientnet import SIDE
     from . import predictor, train
 
+    features = args.encoder == "efficientnet-lite0"
+    args.size = args.size or (SIDE if features else 64)
+    if features and args.size != SIDE:
+        print("error: the efficientnet-lite0 encoder sees %d px images (--size %d), got %d" % (SIDE, SIDE, args.size),
+              file=sys.stderr)
+        return 2
+    if args.cpu_seconds is not None and args.cpu_seconds <= 0:
+        print("error: --cpu-seconds must be positive, got %g" % args.cpu_seconds, file=sys.stderr)
+        return 2
     for name, low in (("steps", 1), ("batch", 1), ("eval_every", 1), ("threads", 1), ("size", 32), ("width", 8), ("layers", 1), ("ffn", 8)):
         if getattr(args, name) < low:
             print("error: --%s must be at least %d" % (name.replace("_", "-"), low), file=sys.stderr)
@@ -67,7 +85,9 @@ def main(args):
             train.train(args.data, args.out, context, steps=args.steps, seed=args.seed, batch=args.batch, lr=args.lr,
                         resume=args.resume, size=args.size, eval_every=args.eval_every, category=args.category,
                         threads=args.threads, command=command_line(args), init=args.init, precision=args.precision,
-                        model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn})
+                        cpu_seconds=args.cpu_seconds,
+                        model_options={"width": args.width, "layers": args.layers, "ffn": args.ffn,
+                                       "encoder": args.encoder})
         except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
             print("error: %s" % e, file=sys.stderr)
             return 1
@@ -119,7 +139,8 @@ def evaluate(args):
     try:
         pred = predictor.load_predictor("builtin", args.weights)
         vocab = pred.vocab
-        examples = train.load_examples(train.dataset_roots(args.data), args.split, pred.model.cfg.image_size, vocab)
+        examples = train.load_examples(train.dataset_roots(args.data), args.split, vocab, dataset.Record.image,
+                                       styles=args.styles)
     except (dataset.DatasetError, predictor.WeightsError, OSError) as e:
         print("error: %s" % e, file=sys.stderr)
         return 1
@@ -127,9 +148,9 @@ def evaluate(args):
     asked = [c if args.category == "given" else "auto" for c in examples.categories]
     found, start = [], time.perf_counter()
     for i in range(0, len(truths), args.batch):
-        found += pred.predict_batch(list(examples.images[i:i + args.batch]), asked[i:i + args.batch])
+        found += pred.predict_batch(examples.inputs[i:i + args.batch], asked[i:i + args.batch])
     batch_seconds = (time.perf_counter() - start) / len(truths)
-    report = {"split": args.split, "category_mode": args.category, "weights": pred.path,
+    report = {"split": args.split, "styles": args.styles, "category_mode": args.category, "weights": pred.path,
               "batched_seconds_per_image": round(batch_seconds, 4), "groups": {}, "observable": {}}
     # the objects whose every part the view shows: what the image alone can determine
     hidden = [visibility.hidden_parts(rec, view) for rec, view in examples.records]
@@ -149,8 +170,13 @@ def evaluate(args):
                     metrics.structure_metrics([found[i].structure for i in seen], [truths[i] for i in seen]) if seen
                     else {"n": 0}, share=round(len(seen) / len(known), 4))
     if args.timing:
-        report["single_image_median_seconds"] = metrics.median_seconds(
-            pred, [examples.images[i] for i in range(0, len(truths), max(1, len(truths) // args.timing))][:args.timing])
+        timed = [examples.inputs[i] for i in range(0, len(truths), max(1, len(truths) // args.timing))][:args.timing]
+        def image_side(image):  # the model's input: pixels, or the frozen encoder's maps
+            return pred.tensor([image])
+
+        for key, work in (("single_image", pred.predict), ("image_side", image_side)):
+            report[key + "_median_seconds"] = metrics.median_seconds(work, timed)
+            report[key + "_median_cpu_seconds"] = metrics.median_seconds(work, timed, time.process_time)
     text = json.dumps(report, indent=1)
     if args.out:
         from freecad_img2cad import files
@@ -166,6 +192,9 @@ def add_evaluate_parser(sub):
     e.add_argument("--data", required=True, action="append", metavar="DIR")
     e.add_argument("--weights", default=None, help="default: the shipped weights")
     e.add_argument("--split", default="test", choices=("train", "val", "test"))
+    e.add_argument("--styles", default="all", choices=("all", "training", "heldout"),
+                   help="heldout: only the styles training never sees (data.dataset.HELDOUT_STYLES); "
+                        "training: the others")
     e.add_argument("--category", default="auto", choices=("auto", "given"),
                    help="predict the category from the image, or give the true one")
     e.add_argument("--batch", type=int, default=64)

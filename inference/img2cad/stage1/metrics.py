@@ -23,7 +23,9 @@ def _commands(part):
 def structure_metrics(predicted, truth):
     """dict of rates over paired lists of Structures (same length, at least one pair).
 
-    exact: the whole structure equal; part_count: same number of parts; category and
+    exact: the whole structure equal; part_count: same number of parts; label_set: the same
+    labels present; label_counts: every label's instance count right (what one view can
+    determine, benchmarks/structure_ceiling.py); category and
     symmetry (type and order): equal; part_commands: share of true parts that exist in
     the prediction with exactly the same command types; command_tokens: share of the true
     parts' command types predicted at the same position in the same-named part;
@@ -32,7 +34,7 @@ def structure_metrics(predicted, truth):
         raise ValueError("need equally many predictions and truths, at least one (got %d and %d)"
                          % (len(predicted), len(truth)))
     n = len(truth)
-    same_parts = same_tokens = true_parts = true_tokens = 0
+    same_parts = same_tokens = true_parts = true_tokens = same_sets = same_counts = 0
     hits, guessed, wanted = Counter(), Counter(), Counter()
     for p, t in zip(predicted, truth):
         named = {part.name: part for part in p.parts}
@@ -47,6 +49,8 @@ def structure_metrics(predicted, truth):
             same_parts += got == want
             same_tokens += sum(a == b for a, b in zip(got, want))
         pc, tc = Counter(x.label for x in p.parts), Counter(x.label for x in t.parts)
+        same_sets += set(pc) == set(tc)
+        same_counts += pc == tc
         guessed.update(pc)
         wanted.update(tc)
         hits.update({label: min(pc[label], tc[label]) for label in pc})
@@ -59,6 +63,8 @@ def structure_metrics(predicted, truth):
         "n": n,
         "exact": _rate(sum(p == t for p, t in zip(predicted, truth)), n),
         "part_count": _rate(sum(len(p.parts) == len(t.parts) for p, t in zip(predicted, truth)), n),
+        "label_set": _rate(same_sets, n),
+        "label_counts": _rate(same_counts, n),
         "category": _rate(sum(p.category == t.category for p, t in zip(predicted, truth)), n),
         "symmetry": _rate(sum((p.symmetry, p.order) == (t.symmetry, t.order) for p, t in zip(predicted, truth)), n),
         "part_commands": _rate(same_parts, true_parts),
@@ -71,12 +77,14 @@ def _rate(k, n):
     return round(k / n, 4) if n else None
 
 
-def median_seconds(pred, images, category="auto"):
-    """Median wall time of one `predict` call per image (n=1), after one warm-up call."""
-    pred.predict(images[0], category)
+def median_seconds(work, images, clock=time.perf_counter):
+    """Median time of `work(image)` over the images (e.g. a predictor's `predict`, n=1), after one
+    warm-up call. `clock`: wall time by default; time.process_time for the CPU time, which other
+    jobs on the machine do not inflate."""
+    work(images[0])
     times = []
     for image in images:
-        start = time.perf_counter()
-        pred.predict(image, category)
-        times.append(time.perf_counter() - start)
+        start = clock()
+        work(image)
+        times.append(clock() - start)
     return round(statistics.median(times), 4)

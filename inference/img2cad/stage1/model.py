@@ -1,7 +1,11 @@
-"""The built-in structure model: a small CNN image encoder trained from scratch and a
-pre-LayerNorm transformer decoder over the structure tokens that cross-attends to the
-image's feature grid. The decoder keeps a key/value cache so that decoding costs one
-token's work per step.
+"""The built-in structure model: an image side that turns the image into feature tokens
+and a pre-LayerNorm transformer decoder over the structure tokens that cross-attends to
+them. The decoder keeps a key/value cache so that decoding costs one token's work per step.
+
+Two image sides (`ModelConfig.encoder`): "cnn", a small CNN trained from scratch on pixels
+(the shipped weights), and "efficientnet-lite0", a small trainable adapter over the frozen
+EfficientNet-Lite0's s16 and s32 maps (features/efficientnet.py), which training reads from
+the feature cache and inference computes from the photo (stage1/inputs.py).
 """
 
 from dataclasses import asdict, dataclass
@@ -10,6 +14,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from ..features import efficientnet
+
+
+ENCODERS = ("cnn", "efficientnet-lite0")
 
 
 @dataclass(frozen=True)
@@ -22,6 +31,14 @@ class ModelConfig:
     ffn: int = 256
     max_len: int = 512
     dropout: float = 0.1
+    encoder: str = "cnn"  # one of ENCODERS; weights from before the choice existed are "cnn"
+
+    def __post_init__(self):
+        if self.encoder not in ENCODERS:
+            raise ValueError("unknown encoder %r (expected one of: %s)" % (self.encoder, ", ".join(ENCODERS)))
+        if self.encoder == "efficientnet-lite0" and self.image_size != efficientnet.SIDE:
+            raise ValueError("the efficientnet-lite0 encoder sees %d px images, not %d"
+                             % (efficientnet.SIDE, self.image_size))
 
     def to_dict(self):
         return asdict(self)
@@ -48,6 +65,44 @@ class ImageEncoder(nn.Module):
     def forward(self, images):
         features = self.net(images).flatten(2).transpose(1, 2)
         return self.norm(features + self.position)
+
+
+@dataclass(frozen=True)
+class FeatureMaps:
+    """A batch of the frozen encoder's maps, the efficientnet-lite0 model's input. Rows are
+    selected like a tensor's (`maps[rows]`), so batching and data-parallel sharing treat it as one."""
+
+    s16: torch.Tensor  # (B, 112, 14, 14)
+    s32: torch.Tensor  # (B, 320, 7, 7)
+
+    def __getitem__(self, rows):
+        return FeatureMaps(self.s16[rows], self.s32[rows])
+
+    def __len__(self):
+        return len(self.s16)
+
+
+class FeatureAdapter(nn.Module):
+    """FeatureMaps -> (B, 14*14 + 7*7, width) tokens: a 1x1 projection per scale to the decoder
+    width, learned 2-D positions per scale, one LayerNorm. The only trainable image side of the
+    efficientnet-lite0 model: the encoder itself stays frozen (and out of the weights file)."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        channels16, channels32 = efficientnet.STAGES[efficientnet.S16_STAGE][4], efficientnet.STAGES[-1][4]
+        self.project16 = nn.Conv2d(channels16, cfg.width, 1)
+        self.project32 = nn.Conv2d(channels32, cfg.width, 1)
+        self.position16 = nn.Parameter(torch.randn(1, (efficientnet.SIDE // 16) ** 2, cfg.width) * 0.02)
+        self.position32 = nn.Parameter(torch.randn(1, (efficientnet.SIDE // 32) ** 2, cfg.width) * 0.02)
+        self.norm = nn.LayerNorm(cfg.width)
+
+    def forward(self, maps):
+        s16 = self.project16(maps.s16).flatten(2).transpose(1, 2) + self.position16
+        s32 = self.project32(maps.s32).flatten(2).transpose(1, 2) + self.position32
+        return self.norm(torch.cat([s16, s32], 1))
+
+
+IMAGE_SIDES = {"cnn": ImageEncoder, "efficientnet-lite0": FeatureAdapter}
 
 
 class Attention(nn.Module):
@@ -100,21 +155,22 @@ class StructureModel(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         self.cfg = cfg
-        self.encoder = ImageEncoder(cfg)
+        self.encoder = IMAGE_SIDES[cfg.encoder](cfg)
         self.embed = nn.Embedding(cfg.vocab_size, cfg.width)
         self.position = nn.Parameter(torch.randn(1, cfg.max_len, cfg.width) * 0.02)
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.layers))
         self.norm = nn.LayerNorm(cfg.width)
         self.head = nn.Linear(cfg.width, cfg.vocab_size)
 
-    def memory(self, images):
-        """Per layer the cross-attention keys and values of the image tokens."""
-        features = self.encoder(images)
+    def memory(self, inputs):
+        """Per layer the cross-attention keys and values of the image tokens. `inputs`: pixels
+        (B, 3, S, S) for the cnn encoder, FeatureMaps for efficientnet-lite0 (stage1/inputs.py)."""
+        features = self.encoder(inputs)
         return [layer.cross_attn.keys_values(features) for layer in self.layers]
 
-    def forward(self, images, tokens):
+    def forward(self, inputs, tokens):
         """Teacher-forced logits (B, T, V) for next-token prediction of `tokens` (B, T)."""
-        memory = self.memory(images)
+        memory = self.memory(inputs)
         x = self.embed(tokens) + self.position[:, :tokens.shape[1]]
         for layer, kv in zip(self.layers, memory):
             x = layer(x, kv)
@@ -136,33 +192,35 @@ def select_rows(memory, caches, rows):
     return memory
 
 
-
-def fit_image(image, size):
-    """An H x W x 3 uint8 RGB image -> size x size uint8: padded to a square with its border
-    colour (the object keeps its proportions), then resized."""
+def pad_square(image):
+    """An H x W x 3 uint8 RGB image padded to a square with its border colour (the object keeps
+    its proportions); a square image is returned as it is."""
     import cv2
 
     from .predictor import as_image
 
     image = as_image(image)
     h, w = image.shape[:2]
-    if h != w:
-        side = max(h, w)
-        top, left = (side - h) // 2, (side - w) // 2
-        border = np.median(np.concatenate([image[0], image[-1], image[:, 0], image[:, -1]]), axis=0)
-        image = cv2.copyMakeBorder(image, top, side - h - top, left, side - w - left, cv2.BORDER_CONSTANT,
-                                   value=[int(c) for c in border])
+    if h == w:
+        return image
+    side = max(h, w)
+    top, left = (side - h) // 2, (side - w) // 2
+    border = np.median(np.concatenate([image[0], image[-1], image[:, 0], image[:, -1]]), axis=0)
+    return cv2.copyMakeBorder(image, top, side - h - top, left, side - w - left, cv2.BORDER_CONSTANT,
+                              value=[int(c) for c in border])
+
+
+def fit_image(image, size):
+    """An H x W x 3 uint8 RGB image -> size x size uint8: padded to a square, then resized."""
+    import cv2
+
+    image = pad_square(image)
     return cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA) if image.shape[0] != size else image
 
 
 def to_tensor(batch):
     """(B, S, S, 3) uint8 array or tensor -> (B, 3, S, S) float in [-1, 1]."""
     return torch.as_tensor(batch).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
-
-
-def image_tensor(images, size):
-    """uint8 RGB images of any size -> the model's input tensor (B, 3, size, size)."""
-    return to_tensor(np.stack([fit_image(image, size) for image in images]))
 
 
 def parameter_count(model):

@@ -16,8 +16,8 @@ import numpy as np
 from freecad_img2cad import program
 from freecad_img2cad.structure import Structure
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors, weights_id
-from . import tokens
+from ..weightfiles import WeightsError, read_metadata, read_tensors, vocabulary_difference, weights_id
+from . import inputs, tokens
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
 DEFAULT_WEIGHTS = os.path.join(WEIGHTS_DIR, "structure-builtin.safetensors")
@@ -92,13 +92,15 @@ def load_model(path):
     config = read_metadata(cfg_file, path, FORMAT,
                            "missing (train with `img2cad train structure`, or pass the weights' path)")
     vocab = tokens.Vocabulary()
-    if config.get("tokens") != list(vocab.tokens):
-        raise WeightsError(cfg_file, "its token vocabulary (%d tokens) differs from this code's (%d tokens): "
-                           "retrain the model" % (len(config.get("tokens") or ()), len(vocab)))
+    difference = vocabulary_difference(config.get("tokens"), vocab.tokens, "token")
+    if difference:
+        raise WeightsError(cfg_file, "the tokens the weights were trained with differ from this code's "
+                           "(stage1.tokens, labels from freecad_img2cad.program.VOCABULARY): %s; retrain the model"
+                           % difference)
     try:
         model_cfg = ModelConfig(**config["model"])
         limits = tokens.Limits(**config["limits"])
-    except (KeyError, TypeError) as e:
+    except (KeyError, TypeError, ValueError) as e:
         raise WeightsError(cfg_file, "bad model or limits section (%s)" % e) from None
     if config.get("config_hash") != config_hash(config):
         raise WeightsError(cfg_file, "config_hash %r does not match its contents" % config.get("config_hash"))
@@ -212,15 +214,15 @@ class BuiltinPredictor(StructurePredictor):
 
         self.path = path or DEFAULT_WEIGHTS
         self.model, self.config, self.vocab, self.limits = load_model(self.path)
+        self.inputs = inputs.for_config(self.model.cfg)
         self.id = weights_id(os.path.splitext(os.path.basename(self.path))[0], self.config["config_hash"], self.path)
         self.beam_width = beam_width
         if threads:
             torch.set_num_threads(threads)
 
     def tensor(self, images):
-        from .model import image_tensor
-
-        return image_tensor(images, self.model.cfg.image_size)
+        """The model's input for photos: pixels (cnn) or the frozen encoder's maps (efficientnet-lite0)."""
+        return self.inputs.of_photos(images)
 
     def predict(self, image, category="auto", n=1):
         wanted = check_request(category, n)

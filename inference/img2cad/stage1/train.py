@@ -1,8 +1,14 @@
 """Training the built-in structure model on generated datasets.
 
 Every view of every train-split object is one example (view 0 is frontal, the others
-arbitrary). Teacher-forced cross-entropy over the structure tokens, AdamW with warm-up
-and cosine decay, light photometric and shift augmentation. Precision "auto" is fp32: on
+arbitrary), except the held-out styles (data.dataset.HELDOUT_STYLES), which neither training
+nor the val selection sees, so that the benchmark's held-out split stays unseen. The image
+side is the encoder kind's (stage1/inputs.py): pixels for the cnn, cached frozen-encoder maps
+for efficientnet-lite0. Teacher-forced cross-entropy over the structure tokens, AdamW with
+warm-up and cosine decay, light photometric and shift augmentation of pixels. `cpu_seconds`
+stops a run when its training steps have used that much process CPU time (validation and
+data loading not counted; other jobs on the machine do not change it), and the cosine decay
+then follows the budget spent, so arms of an A/B get equal compute. Precision "auto" is fp32: on
 this project's CPUs (no bf16 instructions) bf16 autocast made a step 1.6-1.9x slower
 (docs/benchmarks.md). `init` starts from trained weights (the image position grid resized
 when the image size changes), so a model can be carried to larger images or new data.
@@ -27,7 +33,7 @@ import numpy as np
 from freecad_img2cad import structure
 
 from ..data import dataset
-from . import predictor, tokens
+from . import inputs, predictor, tokens
 
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "structure-builtin.safetensors"
@@ -38,7 +44,7 @@ VAL_EXAMPLES = 120
 
 @dataclass(frozen=True)
 class Examples:
-    images: np.ndarray  # (N, S, S, 3) uint8
+    inputs: list  # per example what `read_view` gave: the image side (inputs.py) or the image itself
     ids: list  # token ids per example
     categories: list
     views: list  # "frontal" or "arbitrary"
@@ -61,28 +67,33 @@ def dataset_roots(paths):
     return roots
 
 
-def load_examples(roots, split, size, vocab, category="all", views=None):
-    """Examples of one split; `views` limits the views per object (None: all)."""
-    from .model import fit_image
-
-    images, ids, categories, kinds, names = [], [], [], [], []
+def load_examples(roots, split, vocab, read_view, category="all", views=None, styles="all"):
+    """Examples of one split, `read_view(record, view)` giving each one's input; `views` limits
+    the views per object (None: all); `styles`: all, training (no held-out style) or heldout."""
+    items, ids, categories, kinds, names = [], [], [], [], []
     for root in roots:
         for rec in dataset.records(root, split):
-            if category != "all" and rec.category != category:
+            if category != "all" and rec.category != category or not wanted_style(rec, styles):
                 continue
             try:
                 target = vocab.encode(structure.parse(rec.structure()))
             except (ValueError, OSError) as e:
                 raise dataset.DatasetError(rec.structure_path, "unusable structure (%s)" % e) from None
             for k in range(len(rec.images) if views is None else min(views, len(rec.images))):
-                images.append(fit_image(rec.image(k), size))
+                items.append(read_view(rec, k))
                 ids.append(target)
                 categories.append(rec.category)
                 kinds.append("frontal" if k == 0 else "arbitrary")
                 names.append((rec, k))
-    if not images:
-        raise dataset.DatasetError(", ".join(roots), "no %s examples" % split)
-    return Examples(np.stack(images), ids, categories, kinds, names)
+    if not items:
+        raise dataset.DatasetError(", ".join(roots), "no %s examples%s" % (
+            split, "" if styles == "all" else " in the %s styles" % styles))
+    return Examples(items, ids, categories, kinds, names)
+
+
+def wanted_style(record, styles):
+    """styles "all", "training" (every style but the held-out ones) or "heldout"."""
+    return styles == "all" or dataset.is_heldout(record) == (styles == "heldout")
 
 
 def pad_batch(seqs, pad):
@@ -95,26 +106,12 @@ def pad_batch(seqs, pad):
     return out
 
 
-def augment(x, generator):
-    """Random shift (replicate padding, up to 1/16 of the side), contrast, brightness and colour gains."""
-    import torch
-    import torch.nn.functional as F
-
-    b, _, s, _ = x.shape
-    m = max(1, s // 16)
-    padded = F.pad(x, (m, m, m, m), mode="replicate")
-    offsets = torch.randint(0, 2 * m + 1, (b, 2), generator=generator)
-    x = torch.stack([padded[i, :, dy:dy + s, dx:dx + s] for i, (dy, dx) in enumerate(offsets.tolist())])
-    contrast = 1.0 + 0.4 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
-    gains = 1.0 + 0.2 * (torch.rand(b, 3, 1, 1, generator=generator) - 0.5)
-    brightness = 0.3 * (torch.rand(b, 1, 1, 1, generator=generator) - 0.5)
-    return (x * contrast * gains + brightness).clamp_(-1.0, 1.0)
-
-
-def learning_rate(step, steps, peak):
+def learning_rate(step, steps, peak, budget_spent=0.0):
+    """Linear warm-up, then cosine decay to 5 % at `steps` or when the share `budget_spent` of
+    a CPU budget is used up, whichever comes first."""
     if step < WARMUP:
         return peak * (step + 1) / WARMUP
-    t = (step - WARMUP) / max(1, steps - WARMUP)
+    t = max((step - WARMUP) / max(1, steps - WARMUP), budget_spent)
     return peak * (0.05 + 0.95 * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t))))
 
 
@@ -132,9 +129,11 @@ def initial_weights(model, path, log):
     import torch
     import torch.nn.functional as F
 
+    from .model import ModelConfig
+
     source, config, _, _ = predictor.load_model(path)
-    mine, theirs = model.cfg.to_dict(), dict(config["model"])
-    differs = [k for k in mine if k != "image_size" and mine[k] != theirs.get(k)]
+    mine, theirs = model.cfg.to_dict(), ModelConfig(**config["model"]).to_dict()
+    differs = [k for k in mine if k != "image_size" and mine[k] != theirs[k]]
     if differs:
         raise predictor.WeightsError(path, "cannot start from these weights: their model differs (%s)" % ", ".join(
             "%s %s there, %s here" % (k, theirs.get(k), mine[k]) for k in differs))
@@ -160,17 +159,16 @@ def loss_of(model, images, seqs, pad):
     return F.cross_entropy(logits.float().reshape(-1, logits.shape[-1]), batch[:, 1:].reshape(-1), ignore_index=pad)
 
 
-def validate(model, vocab, limits, val, batch=64, precision="auto"):
-    """(exact-match rate, mean token loss) on the val examples; the model is left in train mode."""
+def validate(model, vocab, limits, val, side, batch=64, precision="auto"):
+    """(exact-match rate, mean token loss) on the val examples (their inputs `side`'s); the model
+    is left in train mode."""
     import torch
-
-    from .model import to_tensor
 
     model.eval()
     exact, losses = 0, []
     with torch.no_grad():
         for i in range(0, len(val.ids), batch):
-            x = to_tensor(val.images[i:i + batch])
+            x = side.batch(val.inputs[i:i + batch])
             seqs = val.ids[i:i + batch]
             with _autocast(precision):
                 losses.append(float(loss_of(model, x, seqs, vocab.id(tokens.PAD))))
@@ -188,29 +186,33 @@ def val_subset(val, count, seed):
         idx = [i for i, v in enumerate(val.views) if v == kind]
         chosen += list(rng.permutation(idx)[:count // 2])
     chosen.sort()
-    return Examples(val.images[chosen], [val.ids[i] for i in chosen], [val.categories[i] for i in chosen],
+    return Examples([val.inputs[i] for i in chosen], [val.ids[i] for i in chosen], [val.categories[i] for i in chosen],
                     [val.views[i] for i in chosen], [val.records[i] for i in chosen])
 
 
 def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=False, size=64, eval_every=500,
-          category="all", threads=1, model_options=None, command=None, log=None, init=None, precision="auto"):
+          category="all", threads=1, model_options=None, command=None, log=None, init=None, precision="auto",
+          cpu_seconds=None):
     """Train, select on val and write OUT/structure-builtin.{safetensors,json}; returns the best record
-    (rank 0's: the other ranks do not validate). `context`: the process group (distributed.init)."""
+    (rank 0's: the other ranks do not validate). `context`: the process group (distributed.init).
+    `cpu_seconds`: also stop when the training steps have used this much CPU time (the ranks' mean)."""
     import torch
 
-    from .model import ModelConfig, StructureModel, parameter_count, to_tensor
+    from ..features.efficientnet import WEIGHTS_ID
+    from .model import ModelConfig, StructureModel, parameter_count
 
     log = context.main_only(log or (lambda line: print(line, file=sys.stderr, flush=True)))
     torch.set_num_threads(threads)
     os.makedirs(out, exist_ok=True)
     vocab, limits = tokens.Vocabulary(), tokens.Limits()
-    roots = dataset_roots(data)
-    t0 = time.monotonic()
-    train_set = load_examples(roots, "train", size, vocab, category)
-    val = val_subset(load_examples(roots, "val", size, vocab, category), VAL_EXAMPLES, seed)
-    log("data: %d train examples, %d val examples from %s (%.0f s)"
-        % (len(train_set.ids), len(val.ids), ", ".join(roots), time.monotonic() - t0))
     cfg = ModelConfig(vocab_size=len(vocab), image_size=size, max_len=limits.max_len, **(model_options or {}))
+    side = inputs.for_config(cfg)
+    roots = dataset_roots(data)
+    t0, cpu0 = time.monotonic(), time.process_time()
+    train_set = load_examples(roots, "train", vocab, side.of_view, category, styles="training")
+    val = val_subset(load_examples(roots, "val", vocab, side.of_view, category, styles="training"), VAL_EXAMPLES, seed)
+    log("data: %d train examples, %d val examples from %s, held-out styles left out (%.0f s, %.0f CPU s)"
+        % (len(train_set.ids), len(val.ids), ", ".join(roots), time.monotonic() - t0, time.process_time() - cpu0))
     torch.manual_seed(seed)
     model = StructureModel(cfg)
     _autocast(precision)  # checks the name before any work
@@ -218,11 +220,11 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
     generator = torch.Generator().manual_seed(seed)
     rng = np.random.default_rng(seed)
     record = {"step": 0, "val_exact": -1.0, "val_loss": float("inf")}
-    step, history = 0, []  # history: the commands (and data) of each stretch of a resumed run
+    step, history, spent = 0, [], 0.0  # history: the commands (and data) of each stretch of a resumed run
     ckpt_path = os.path.join(out, CHECKPOINT)
     if resume and os.path.exists(ckpt_path):
         state = torch.load(ckpt_path, weights_only=False)
-        if state["model_config"] != cfg.to_dict():
+        if ModelConfig(**state["model_config"]).to_dict() != cfg.to_dict():
             raise predictor.WeightsError(ckpt_path, "checkpoint was made with another model config: %s"
                                          % state["model_config"])
         model.load_state_dict(state["model"])
@@ -231,6 +233,7 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
         rng.bit_generator.state = state["rng"]
         torch.set_rng_state(state["torch_rng"])
         step, record, history = state["step"], state["best"], state["history"]
+        spent = state.get("cpu_seconds", 0.0)
         log("resumed from %s at step %d" % (ckpt_path, step))
     elif init:
         started_from = initial_weights(model, init, log)
@@ -239,26 +242,31 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
     net = context.wrap(model)
     if context.world > 1:
         log(context.describe())
-    log("model: %d parameters, image %d px" % (parameter_count(model), size))
+    log("model: %d parameters, %s encoder, image %d px" % (parameter_count(model), cfg.encoder, size))
     config = predictor.model_config(cfg, vocab, limits)
     history.append({"from_step": step, "command": command, "data": [_data_settings(r) for r in roots],
                     "world_size": context.world})
     if init and step == 0:
         history[-1]["init"] = started_from
     config["training"] = {"history": history, "seed": seed, "steps": steps, "batch": batch, "lr": lr,
-                          "category": category}
+                          "category": category, "cpu_seconds": cpu_seconds,
+                          "heldout_styles_excluded": {c: list(s) for c, s in dataset.HELDOUT_STYLES.items()}}
+    if cfg.encoder != "cnn":
+        config["training"]["feature_weights_id"] = WEIGHTS_ID
     pad = vocab.id(tokens.PAD)
     model.train()
     order, cursor = rng.permutation(len(train_set.ids)), 0
     tick, running = time.monotonic(), []
-    while step < steps:
+    budget_spent = spent / cpu_seconds if cpu_seconds else 0.0
+    while step < steps and budget_spent < 1.0:
+        started = time.process_time()
         if cursor + batch > len(order):
             order, cursor = rng.permutation(len(train_set.ids)), 0
         idx = order[cursor:cursor + batch]
         cursor += batch
-        x = context.share(augment(to_tensor(train_set.images[idx]), generator))
+        x = context.share(side.batch([train_set.inputs[i] for i in idx], generator))
         for group in optimizer.param_groups:
-            group["lr"] = learning_rate(step, steps, lr)
+            group["lr"] = learning_rate(step, steps, lr, budget_spent)
         with _autocast(precision):
             loss = loss_of(net, x, [train_set.ids[i] for i in context.share(idx)], pad)
         optimizer.zero_grad(set_to_none=True)
@@ -267,38 +275,45 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
         optimizer.step()
         running.append(float(loss.detach()))
         step += 1
-        if step % 50 == 0 or step == steps:
+        spent += time.process_time() - started
+        if cpu_seconds:  # the ranks' mean, so that every rank sets the same rate and stops at the same step
+            budget_spent = context.all_reduce_mean(spent) / cpu_seconds
+        last = step == steps or budget_spent >= 1.0
+        if step % 50 == 0 or last:
             rate = len(running) / (time.monotonic() - tick)
             mean_loss = context.all_reduce_mean(np.mean(running))  # every rank: a collective
-            log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  ETA %d min"
-                % (step, steps, mean_loss, learning_rate(step, steps, lr), rate, (steps - step) / rate / 60))
+            log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  %.0f CPU s%s"
+                % (step, steps, mean_loss, learning_rate(step, steps, lr, budget_spent), rate, spent,
+                   " of %.0f" % cpu_seconds if cpu_seconds else "  ETA %d min" % ((steps - step) / rate / 60)))
             tick, running = time.monotonic(), []
-        if step % eval_every == 0 or step == steps:
+        if step % eval_every == 0 or last:
             if context.is_main:
-                exact, vloss = validate(model, vocab, limits, val, precision=precision)
+                exact, vloss = validate(model, vocab, limits, val, side, precision=precision)
                 better = vloss < record["val_loss"]
                 log("val at step %d: exact %.3f  loss %.4f%s"
                     % (step, exact, vloss, "  (best so far)" if better else ""))
                 if better:
-                    record = {"step": step, "val_exact": exact, "val_loss": vloss}
+                    record = {"step": step, "val_exact": exact, "val_loss": vloss, "cpu_seconds": round(spent, 1)}
                     config["training"]["selected"] = record
                     predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
-                _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history)
+                _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history, spent)
             context.barrier()
             tick = time.monotonic()
+    log("stopped at step %d after %.0f CPU s of training steps%s" % (
+        step, spent, " (the budget)" if budget_spent >= 1.0 else ""))
     log("best: step %d, val exact %.3f, val loss %.4f -> %s" % (record["step"], record["val_exact"], record["val_loss"],
                                                               os.path.join(out, WEIGHTS)))
     return record
 
 
-def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg, history):
+def _save_checkpoint(path, model, optimizer, generator, rng, step, record, cfg, history, spent):
     import torch
 
     from freecad_img2cad import files
 
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "generator": generator.get_state(),
              "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step, "best": record,
-             "model_config": cfg.to_dict(), "history": history}
+             "model_config": cfg.to_dict(), "history": history, "cpu_seconds": spent}
     with files.atomic_path(path) as tmp:
         torch.save(state, tmp)
 
