@@ -90,11 +90,14 @@ def test_weights_round_trip_and_predict_from_a_photo(data, trained):
     image_side = sorted({k.split(".")[1] for k in model.state_dict() if k.startswith("encoder.")})
     assert image_side == ["norm", "position16", "position32", "project16", "project32"]  # no frozen encoder
     pred = predictor.load_predictor("builtin", path)
-    [one] = pred.predict(np.random.default_rng(0).integers(0, 256, (50, 70, 3), dtype=np.uint8), "table")
+    photo = np.random.default_rng(0).integers(0, 256, (50, 70, 3), dtype=np.uint8)
+    [one] = pred.predict(photo, "table")
     assert one.structure.category == "table"
     assert structure.parse(structure.to_text(one.structure)) == one.structure
-    # a dataset view through the predictor gives the maps training read from its cache
     record = dataset.records(str(data / "data" / "chair"), "train")[0]
+    batched = pred.predict_batch([photo, record.image(0)], ["table", "chair"])  # what `evaluate structure` calls
+    assert [p.structure.category for p in batched] == ["table", "chair"]
+    # a dataset view through the predictor gives the maps training read from its cache
     maps, cached = pred.tensor([record.image(0)]), cache.load(record, 0)
     assert torch.allclose(maps.s16[0], torch.from_numpy(cached["s16"]).float(), atol=2e-2)
     assert torch.allclose(maps.s32[0], torch.from_numpy(cached["s32"]).float(), atol=2e-2)
