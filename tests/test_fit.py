@@ -67,8 +67,10 @@ def test_links_symmetry_and_validity_survive_the_fit():
     built = kernel.build(fitted.program)
     assert built.solid.isValid()
 
-    def links(prog):
-        return [(c.alias, c.formula) for sheet in parameters.plan(prog).parts for c in sheet.cells if c.formula]
+    def links(prog):  # the copies' formulas; a named dimension's (reading the model sheet) may change its constant
+        plan = parameters.plan(prog)
+        return [(c.alias, c.formula) for sheet in plan.parts for c in sheet.cells
+                if c.formula and plan.model_sheet + "." not in c.formula]
 
     assert links(fitted.program) == links(candidate)  # every copy still follows its first instance
     mesh = scoring.mesh_of(fitted.program).mesh

@@ -36,8 +36,9 @@ def test_moving_the_first_leg_moves_every_leg_as_the_spreadsheet_links_them():
     before = parameters.plan(prog)
     after = parameters.plan(moved)
 
-    def formulas(plan):
-        return {c.alias: c.formula for sheet in plan.parts for c in sheet.cells}
+    def formulas(plan):  # links between parts; a named dimension's (reading the model sheet) may change its constant
+        return {c.alias: c.formula for sheet in plan.parts for c in sheet.cells
+                if not (c.formula and plan.model_sheet + "." in c.formula)}
 
     assert formulas(after) == formulas(before)  # every link (equal, mirrored) still holds
     old = [np.mean(program.extrusion_corners(prog.parts[i].extrusions[0]), axis=0) for i in legs.members]
