@@ -22,18 +22,9 @@ OUT = os.environ["IMG2CAD_SMOKE_OUT"]
 sys.path.insert(0, os.path.join(os.environ["IMG2CAD_REPO"], "tests", "freecad"))
 from test_img2cad_attachments import CONTACT_TOL, contacts, distance, shapes  # noqa: E402
 from test_img2cad_builder import BOX_TOL, REPO, part_shape  # noqa: E402
+from gui_checks import check  # noqa: E402
 
 X, Y = (1, 0, 0), (0, 1, 0)
-
-
-class EditFailure(AssertionError):
-    pass
-
-
-def check(condition, message):
-    if not condition:
-        raise EditFailure(message)
-    print("ok:", message)
 
 
 # ----------------------------------------------------------------------------- the cases

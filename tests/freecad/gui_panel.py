@@ -9,6 +9,7 @@ and leaves with os._exit: 0 when every check passed, else 1.
 
 import json
 import os
+import sys
 import time
 import traceback
 
@@ -18,6 +19,8 @@ from PySide import QtGui
 
 OUT = os.environ["IMG2CAD_SMOKE_OUT"]
 REPO = os.environ["IMG2CAD_REPO"]
+sys.path.insert(0, os.path.join(REPO, "tests", "freecad"))
+from gui_checks import GuiCheckFailed, check  # noqa: E402
 PHOTO = os.path.join(REPO, "examples", "images", "chair.jpg")
 REQUEST_LIMIT_S = 240
 # Longest the GUI thread may go without handling events during a request: 1 s, or a quarter of the
@@ -26,16 +29,6 @@ REQUEST_LIMIT_S = 240
 MAX_GUI_GAP_S = 1.0
 MAX_GUI_GAP_SHARE = 0.25
 MIN_INK = 0.02
-
-
-class PanelFailure(AssertionError):
-    pass
-
-
-def check(condition, message):
-    if not condition:
-        raise PanelFailure(message)
-    print("ok:", message, flush=True)
 
 
 def wait_while(condition, limit):
@@ -47,7 +40,7 @@ def wait_while(condition, limit):
         now = time.monotonic()
         gap, last = max(gap, now - last), now
         if now - started > limit:
-            raise PanelFailure("still waiting after %g s" % limit)
+            raise GuiCheckFailed("still waiting after %g s" % limit)
         time.sleep(0.01)
     return gap
 

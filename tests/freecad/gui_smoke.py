@@ -29,20 +29,11 @@ from PySide import QtCore, QtGui
 OUT = os.environ["IMG2CAD_SMOKE_OUT"]
 sys.path.insert(0, os.path.join(os.environ["IMG2CAD_REPO"], "tests", "freecad"))
 from test_img2cad_commands import CHAIR, EXAMPLES, cut_away, program, write_json  # noqa: E402
+from gui_checks import GuiCheckFailed, check  # noqa: E402
 
 COMMANDS = ("Img2CAD_ImageToCAD", "Img2CAD_ImportProgram", "Img2CAD_ExportProgram", "Img2CAD_ExportStep",
             "Img2CAD_StartServer", "Img2CAD_StopServer")
 MIN_INK = 0.02  # fraction of the screenshot that must differ from the white background
-
-
-class SmokeFailure(AssertionError):
-    pass
-
-
-def check(condition, message):
-    if not condition:
-        raise SmokeFailure(message)
-    print("ok:", message)
 
 
 def object_names(doc):
@@ -292,7 +283,7 @@ def wait_for(condition, limit=30):
     end = time.monotonic() + limit
     while not condition():
         if time.monotonic() > end:
-            raise SmokeFailure("still waiting after %g s" % limit)
+            raise GuiCheckFailed("still waiting after %g s" % limit)
         QtGui.QApplication.processEvents()
         time.sleep(0.01)
 
