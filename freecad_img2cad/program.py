@@ -311,7 +311,7 @@ def decode_json(text, source="program"):
         if len(obj) == len(pairs):
             return obj
         obj = _Duplicated(obj)
-        obj.key = _first_repeat([k for k, _ in pairs])
+        obj.key = first_repeat([k for k, _ in pairs])
         duplicated.append(obj)
         return obj
 
@@ -328,7 +328,8 @@ def _parse_int(text):
     return int(text) if len(text) <= MAX_INT_DIGITS else float(text)
 
 
-def _first_repeat(keys):
+def first_repeat(keys):
+    """The first key that `keys` names a second time, or None (JSON members named twice)."""
     seen = set()
     for k in keys:
         if k in seen:

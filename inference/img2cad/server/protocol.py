@@ -10,6 +10,8 @@ import select
 import time
 from dataclasses import dataclass
 
+from freecad_img2cad import program
+
 MAX_REQUEST_BYTES = 64 * 1024 * 1024  # a base64 photo of a few tens of MB still fits
 # Until a connection has shown the token, a line may be this long; a longer first request must
 # carry "token" within these bytes (the client writes it first). Keeps token-less lines cheap.
@@ -107,8 +109,7 @@ def _unique_members(pairs):
     read two different requests (or programs) from one line."""
     obj = dict(pairs)
     if len(obj) != len(pairs):
-        names = [name for name, _ in pairs]
-        raise ValueError("the member %r appears more than once" % next(n for n in names if names.count(n) > 1))
+        raise ValueError("the member %r appears more than once" % program.first_repeat([name for name, _ in pairs]))
     return obj
 
 
