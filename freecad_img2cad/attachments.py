@@ -9,7 +9,9 @@ a part follows faces of other parts, at a fixed offset (negative when the parts 
   door's front, a rail under a top); with several supports, the nearest one carries it;
 - ``spans``: the part reaches from one support to another along an axis (a stretcher between
   two legs, a shelf between the sides, a back panel from the plinth up to the top): each end
-  follows the face of its support it is nearest to.
+  follows the face of its support it is nearest to. Across the span it keeps its place on its
+  first support (`across`: a stretcher on the middle of its legs moves in with them) unless
+  other parts hold it there.
 
 A part standing on the floor rests on ``floor``, whose top face is z = 0.
 
@@ -379,3 +381,52 @@ def _nearest_side(box, axis, point, facing):
     if abs(low - high) <= 1e-9:
         return -facing
     return -1 if low < high else 1
+
+
+# ----------------------------------------------------------------------------- across a span
+
+
+@dataclass(frozen=True)
+class Across:
+    """A spanning part held on its first support across the span: along world `axis`, its `side`
+    (-1 low face, 0 middle, +1 high face) stays at the support's same side plus `offset` mm."""
+
+    part: str
+    support: str
+    axis: int
+    side: int
+    offset: float
+
+
+def across(prog, found, tol=TOLERANCE):
+    """Where the spanning parts of `found` (attachments of `prog`) stay across their spans: along
+    each horizontal axis no attachment drives, a part that only its supports and the parts it
+    carries touch follows the nearest of its first support's faces or its middle (a stretcher
+    on the middle of its legs moves with them when they move in). A part that others touch is
+    left where they hold it (a shelf against the back panel); heights are left to what rests,
+    hangs and spans vertically."""
+    boxes = {p.name: part_box(p) for p in prog.parts}
+    held = {(a.part, a.axis_index) for a in found}
+    out = {}
+    for a in found:
+        support = a.on[0].part
+        if a.kind != "spans" or not _joined_only(a.part, found, boxes, tol):
+            continue
+        mine, theirs = boxes[a.part], boxes[support]
+        for axis in (0, 1):
+            if (a.part, axis) not in held and (a.part, axis) not in out:
+                side = min((0, -1, 1), key=lambda s: abs(_level(mine, axis, s) - _level(theirs, axis, s)))
+                out[(a.part, axis)] = Across(a.part, support, axis, side,
+                                             _rounded(_level(mine, axis, side) - _level(theirs, axis, side)))
+    return tuple(out.values())
+
+
+def _joined_only(part, found, boxes, tol):
+    """True when every part touching `part` is one of its supports or one it carries."""
+    joined = {s for a in found if a.part == part for s in a.supports} | {a.part for a in found if part in a.supports}
+    return all(name in joined for name, box in boxes.items() if name != part and box.touches(boxes[part], tol))
+
+
+def _level(box, axis, side):
+    """The box's face `side` along `axis`, or its middle for side 0."""
+    return _centre(box, axis) if side == 0 else _face(box, axis, side)

@@ -339,6 +339,7 @@ class _Builder:
         self.checks = []  # (object, "parts[i] (name).extrusions[j]", kind) in build order
         self.layout = []  # per part: {"container", "sheet", "bodies", "features"} (object names)
         self.bodies, self.body_parts = [], []
+        self.sketches = {}  # sketch name -> its bound constraints [[name, expression, cells an edit moves]]
 
     def run(self):
         doc, prog = self.doc, self.prog
@@ -435,7 +436,7 @@ class _Builder:
         sketch.MapMode = "FlatFace"
         sketch.AttachmentOffset = App.Placement(App.Vector(*ext.plane.origin), App.Rotation(*ext.plane.rotation))
         sketch.setExpression(".AttachmentOffset", self.plan.placement(i, j))
-        _draw(sketch, ext.profile, self.plan, i, self.plan.parts[i].extrusions[j])
+        self.sketches[sketch.Name] = _draw(sketch, ext.profile, self.plan, i, self.plan.parts[i].extrusions[j])
         suffix = "_pocket" if kind == "Pocket" else "_pad"
         feature = body.newObject("PartDesign::" + kind, base + suffix)
         feature.Label = base + suffix
@@ -461,7 +462,7 @@ class _Builder:
             sketch.MapMode = "Deactivated"
             sketch.Placement = App.Placement(App.Vector(*ext.plane.origin), App.Rotation(*ext.plane.rotation))
             sketch.setExpression("Placement", self.plan.placement(i, j))
-            _draw(sketch, ext.profile, self.plan, i, cells)
+            self.sketches[sketch.Name] = _draw(sketch, ext.profile, self.plan, i, cells)
             solid = self._add("Part::Extrusion", base + "_extrusion", container)
             solid.Base = sketch
             _set_extrusion(solid, ext.extent, self.plan, i, cells.aliases)
@@ -483,7 +484,8 @@ class _Builder:
         self.root.addObject(record)
         record.Program = program.dumps(replace(self.prog, attachments=tuple(self.contacts)))
         record.Bindings = json.dumps({"model_sheet": self.model_sheet.Name, "scale": parameters.SCALE_ALIAS,
-                                      "cells": self.plan.bindings(), "parts": self.layout})
+                                      "cells": self.plan.bindings(), "parts": self.layout,
+                                      "sketches": self.sketches})
         record.Root = self.root.Name
         record.ModelSheet = self.model_sheet
         record.Sheets = sheets
@@ -543,12 +545,18 @@ def contacts_of(prog):
 
 def _fill_sheet(sheet, title, cells):
     """Column A a readable label, column B the value or formula under its alias, column C what a
-    formula follows (its cell tinted)."""
+    formula follows (its cell tinted). Every alias is set before any content: FreeCAD 0.20 never
+    updates a formula naming an alias of its own sheet that did not exist yet (a rectangle's corners)."""
     sheet.set("A1", "parameter (%s)" % title)
     sheet.set("B1", "value")
     sheet.set("C1", "follows")
     sheet.setColumnWidth("A", 320)
     sheet.setColumnWidth("C", 220)
+    for cell in cells:
+        try:
+            sheet.setAlias(cell.address, cell.alias)
+        except ValueError as e:
+            raise BuildError("%s.%s: FreeCAD rejects the alias (%s)" % (sheet.Name, cell.alias, e)) from None
     for cell in cells:
         sheet.set("A%d" % cell.row, cell.label)
         sheet.set(cell.address, cell.content)
@@ -556,10 +564,6 @@ def _fill_sheet(sheet, title, cells):
             sheet.set("C%d" % cell.row, cell.note)
         if cell.formula:
             sheet.setBackground(cell.address, FORMULA_COLOUR)
-        try:
-            sheet.setAlias(cell.address, cell.alias)
-        except ValueError as e:
-            raise BuildError("%s.%s: FreeCAD rejects the alias (%s)" % (sheet.Name, cell.alias, e)) from None
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -590,39 +594,101 @@ def extrusion_prism(ext):
 
 
 def _draw(sketch, profile, plan, i, cells):
-    """Geometry plus the full-constraint scheme: vertices by DistanceX/Y from the origin,
-    coincident consecutive curves, arcs by sweep angle, circles by centre and radius."""
-    geometry, constraints, expressions = [], [], []
-
-    def bound(constraint, expression):
-        expressions.append((len(constraints), expression))
-        constraints.append(constraint)
-
+    """Geometry plus a full-constraint scheme (see _rectangle, _circle, _polygon); every constraint bound
+    to cells is named after them. Returns [[name, expression, cells an edit moves]] per bound
+    constraint, for the watcher to write Sketcher edits back to the cells."""
+    scheme = _Scheme(plan, i)
+    geometry = []
     for loop, loop_cells in zip(profile.loops, cells.loops):
         first = len(geometry)
-        segments = loop.segments()
-        geometry += [curve_geometry(s, c) for s, c in segments]
+        geometry += [curve_geometry(s, c) for s, c in loop.segments()]
         if loop.is_circle:
-            circle, names = loop.curves[0], loop_cells[0].aliases
-            bound(Sketcher.Constraint("DistanceX", -1, 1, first, 3, circle.center[0]), plan.length(i, names["cx"]))
-            bound(Sketcher.Constraint("DistanceY", -1, 1, first, 3, circle.center[1]), plan.length(i, names["cy"]))
-            bound(Sketcher.Constraint("Radius", first, circle.radius), plan.length(i, names["r"]))
-            continue
-        n = len(segments)
-        for k, ((start, curve), cc) in enumerate(zip(segments, loop_cells)):
-            g, nxt = first + k, first + (k + 1) % n
-            end = 1 if cc.reversed else 2  # a reversed (clockwise) arc ends at the sketcher's start point
-            next_start = 2 if loop_cells[(k + 1) % n].reversed else 1
-            constraints.append(Sketcher.Constraint("Coincident", g, end, nxt, next_start))
-            bound(Sketcher.Constraint("DistanceX", -1, 1, g, end, curve.end[0]), plan.length(i, cc.aliases["x"]))
-            bound(Sketcher.Constraint("DistanceY", -1, 1, g, end, curve.end[1]), plan.length(i, cc.aliases["y"]))
-            if cc.kind == "arc":
-                bound(Sketcher.Constraint("Angle", g, math.radians(abs(curve.sweep))),
-                      plan.angle(i, cc.aliases["sweep"], -1 if cc.reversed else 1))
+            _circle(scheme, first, loop.curves[0], loop_cells[0].aliases)
+        elif parameters.is_rectangle(loop):
+            _rectangle(scheme, first, loop, loop_cells)
+        else:
+            _polygon(scheme, first, loop, loop_cells)
     sketch.addGeometry(geometry, False)
-    sketch.addConstraint(constraints)
-    for index, expression in expressions:
+    sketch.addConstraint(scheme.constraints)
+    for index, _, expression, _ in scheme.bound:
         sketch.setExpression("Constraints[%d]" % index, expression)
+    return [[name, expression, moves] for _, name, expression, moves in scheme.bound]
+
+
+class _Scheme:
+    """The constraints of one sketch, and which of them are bound to which cells."""
+
+    def __init__(self, plan, i):
+        self.plan, self.i = plan, i
+        self.constraints = []
+        self.bound = []  # (constraint index, name, expression, ["Sheet.alias" an edit moves, the first its own])
+
+    def add(self, constraint):
+        self.constraints.append(constraint)
+
+    def bind(self, constraint, name, expression, moves):
+        """A constraint named `name`, its value `expression`; an edit of it moves the cells `moves` alike."""
+        constraint.Name = name
+        self.bound.append((len(self.constraints), name, expression, [self.plan.ref(self.i, a) for a in moves]))
+        self.constraints.append(constraint)
+
+    def length(self, constraint, alias, moves=None):
+        """A constraint equal to one length cell (times the scale), named after it."""
+        self.bind(constraint, alias, self.plan.length(self.i, alias), moves or [alias])
+
+    def chain(self, first, loop_cells):
+        """Coincident consecutive curves; a reversed (clockwise) arc ends at the sketcher's start point."""
+        n = len(loop_cells)
+        for k, cc in enumerate(loop_cells):
+            self.add(Sketcher.Constraint("Coincident", first + k, _end(cc), first + (k + 1) % n,
+                                         3 - _end(loop_cells[(k + 1) % n])))
+
+
+def _end(curve_cells):
+    """The sketcher point id where a program curve ends."""
+    return 1 if curve_cells.reversed else 2
+
+
+def _circle(scheme, g, circle, names):
+    """Centre by DistanceX/Y from the origin, and a Radius."""
+    scheme.length(Sketcher.Constraint("DistanceX", -1, 1, g, 3, circle.center[0]), names["cx"])
+    scheme.length(Sketcher.Constraint("DistanceY", -1, 1, g, 3, circle.center[1]), names["cy"])
+    scheme.length(Sketcher.Constraint("Radius", g, circle.radius), names["r"])
+
+
+def _polygon(scheme, first, loop, loop_cells):
+    """Each end point by DistanceX/Y from the origin, each arc by its sweep angle."""
+    scheme.chain(first, loop_cells)
+    for k, (curve, cc) in enumerate(zip(loop.curves, loop_cells)):
+        g, end = first + k, _end(cc)
+        scheme.length(Sketcher.Constraint("DistanceX", -1, 1, g, end, curve.end[0]), cc.aliases["x"])
+        scheme.length(Sketcher.Constraint("DistanceY", -1, 1, g, end, curve.end[1]), cc.aliases["y"])
+        if cc.kind == "arc":
+            scheme.bind(Sketcher.Constraint("Angle", g, math.radians(abs(curve.sweep))), cc.aliases["sweep"],
+                        scheme.plan.angle(scheme.i, cc.aliases["sweep"], -1 if cc.reversed else 1),
+                        [cc.aliases["sweep"]])
+
+
+def _rectangle(scheme, first, loop, loop_cells):
+    """Horizontal/Vertical edges, the start corner by DistanceX/Y from the origin (an edit moves the
+    whole rectangle), and a width and height to the opposite corner (an edit moves that corner; one
+    that changes sign fails the sketch). The other two corners' cells follow these
+    (parameters.rectangle_twins)."""
+    scheme.chain(first, loop_cells)
+    for k, curve in enumerate(loop.curves):  # curve k runs from curve k - 1's end, as the cells say
+        flat = loop.curves[k - 1].end[1] == curve.end[1]
+        scheme.add(Sketcher.Constraint("Horizontal" if flat else "Vertical", first + k))
+    c, o = parameters.RECTANGLE_CORNERS
+    corner, opposite = loop.curves[c].end, loop.curves[o].end
+    near, far = loop_cells[c].aliases, loop_cells[o].aliases
+    g, h = first + c, first + o
+    scheme.length(Sketcher.Constraint("DistanceX", -1, 1, g, 2, corner[0]), near["x"], [near["x"], far["x"]])
+    scheme.length(Sketcher.Constraint("DistanceY", -1, 1, g, 2, corner[1]), near["y"], [near["y"], far["y"]])
+    stem = parameters.loop_stem(loop_cells)
+    for kind, axis, name in (("DistanceX", 0, "width"), ("DistanceY", 1, "height")):
+        key, size = "xy"[axis], opposite[axis] - corner[axis]
+        scheme.bind(Sketcher.Constraint(kind, g, 2, h, 2, size), "%s_%s" % (stem, name),
+                    scheme.plan.difference(scheme.i, far[key], near[key], size), [far[key]])
 
 
 def _set_extent(feature, extent, cut, plan, i, aliases):

@@ -4,14 +4,17 @@ Standard library only, so the plan is tested without FreeCAD. Each name is a pla
 of the model sheet (inputs only: part sheets already read the model sheet, so a model cell that
 read a part sheet would close a cycle). It drives free part cells (those no link or contact
 already computes) through formulas ``coefficient * name + constant``, the constant chosen so the
-built model is unchanged; copies follow their first instance's cells, and the contact formulas
+built model is unchanged (to a nanometre: constants are written on that grid, without a fit's
+float noise); copies follow their first instance's cells, and the contact formulas
 carry what sits on a moved face. A name whose parts are absent is left out.
 
 Per category (first instances by label):
 
 - chair: ``seat_height`` (seat top above the floor: the seat's carriers get longer),
   ``seat_width`` / ``seat_depth`` (the seat grows about the middle planes, the parts beside it
-  move out by half), ``back_height`` (back top above the seat top), ``leg_section`` (square legs);
+  move out by half), ``back_height`` (back top above the seat top), ``leg_section`` (square legs),
+  ``spoke_length`` (a star base of turned spokes: how far the first spoke's tip reaches from the
+  column axis; the caster it rests on at its tip moves out with it, the turned copies follow);
 - table: ``height`` (top's top above the floor), ``top_thickness``, ``top_width`` / ``top_depth``
   (``top_diameter`` for a round top);
 - storagefurniture: ``width`` / ``depth`` (the side panels' outer size), ``height`` (top's top),
@@ -225,6 +228,12 @@ def _face(box, axis, side):
     return box.hi[axis] if side > 0 else box.lo[axis]
 
 
+def _rotation_centre(symmetry):
+    from .parameters import _rotation_centre as centre  # parameters imports this module
+
+    return centre(symmetry)
+
+
 def _middle_planes(symmetry):
     from .parameters import _mirror_planes  # parameters imports this module
 
@@ -252,7 +261,24 @@ def _chair(m):
                              m.drives(m.face_cells(back, 2, 1), {"back_height": 1})))
     if leg is not None:
         out.append(_section(m, leg, "leg_section", "leg section, a square's side (mm)"))
+    spoke = m.first("spoke")
+    if spoke in m.turned:
+        out.append(_spoke_length(m, spoke))
     return out
+
+
+def _spoke_length(m, spoke):
+    """How far a star base reaches from the column axis: the first spoke's tip moves out, and what it
+    rests on beyond its middle (its caster) with it; the turned copies follow both."""
+    centre, box = _rotation_centre(m.prog.symmetry), m.boxes[spoke]
+    reach = {(k, s): s * (_face(box, k, s) - centre[k]) for k in (0, 1) for s in (-1, 1)}
+    axis, side = max(reach, key=reach.get)  # the tip: the face farthest from the axis
+    middle = attachments._centre(box, axis)
+    tips = [k for k in m.carriers(spoke) if side * (attachments._centre(m.boxes[k], axis) - middle) > 0]
+    cells = [(i, alias, scale * side) for i, alias, scale in m.face_cells(spoke, axis, side)]
+    cells += [c for k in tips for c in m.origin_cells(k, axis, side)]
+    return Dimension("spoke_length", "spoke reach from the column axis (mm)", reach[(axis, side)],
+                     m.drives(cells, {"spoke_length": 1}))
 
 
 def _section(m, i, name, label):

@@ -10,6 +10,9 @@ named ``<part>_e<j>_<attribute>``: plane origin ``ox oy oz``, rotation ``yaw pit
 roll``, extent ``d1`` (and ``d2`` for two-sided), and per loop ``l<k>`` (0 = outer,
 1.. = holes) and curve ``c<i>`` the end point ``x y``, an arc's ``sweep``, a circle's
 ``cx cy r``. A loop's start is the previous curve's end, so it has no cell.
+A rectangle (four lines, edges horizontal and vertical by turns) has two free corners, the
+loop's start (its last curve's end) and the opposite one (curve 1's end): the other two end points'
+cells are formulas of theirs, so no edit of a cell can bend it (see `rectangle_twins`).
 Cells hold unscaled program numbers; every length expression multiplies by the
 model sheet's ``positive_scale``, which is the user's ``scale`` while that is above
 zero and an error otherwise: a zero scale would let every sketch solve into one point,
@@ -35,7 +38,10 @@ SCALE_ALIAS = "scale"
 GUARDED_SCALE_ALIAS = "positive_scale"
 SHEET_PREFIX = "Params_"
 LINK_TOL = 1e-6  # relative (to max(1, |value|)) tolerance for detecting linked values
+CONSTANT_DIGITS = 6  # a formula's constant is written to the nanometre (1e-6 mm), as attachment offsets are
 FIRST_ROW = 2  # row 1 holds the column headers
+RECTANGLE_CORNERS = (3, 1)  # the curves whose end cells hold a rectangle: its start corner, the opposite one
+RECTANGLE_NOTE = "follows its rectangle's corner"
 
 # FreeCAD rejects aliases that read as units, constants or cell addresses.
 _RESERVED = frozenset("""
@@ -133,6 +139,13 @@ class Plan:
             return "-" + term
         return "%s * %s" % (number_text(factor), term)
 
+    def difference(self, part_index, alias, minus, sign):
+        """Expression of cell `alias` minus cell `minus` in mm, times the model scale: a rectangle's width
+        or height, an error once it loses its `sign` (the rectangle would turn inside out silently)."""
+        d = "%s - %s" % (self.ref(part_index, alias), self.ref(part_index, minus))
+        return "%s %s 0 ? (%s) * %s.%s : 1 / 0" % (d, ">" if sign > 0 else "<", d, self.model_sheet,
+                                                  GUARDED_SCALE_ALIAS)
+
     def angle(self, part_index, alias, sign=1):
         """Expression of an angle cell in degrees."""
         return ("-" if sign < 0 else "") + self.ref(part_index, alias)
@@ -175,7 +188,7 @@ def plan(prog, sheet_names=None, model_sheet=MODEL_SHEET, tol=LINK_TOL, contacts
     own = [_part_cells(i, p) for i, p in enumerate(prog.parts)]
     cells_by_part = {i: (sheets[i], extrusions) for i, (_, extrusions) in enumerate(own)}
     linked = links(prog, cells_by_part, tol)
-    kept = _Contacts(prog, sheets, [e for _, e in own], linked, contacts or ())
+    kept = _Contacts(prog, sheets, [e for _, e in own], linked, contacts or (), _rectangles(prog, sheets, own, linked))
     kept.spans()
     kept.flatten()
     shifts = tuple(_shift_texts(kept, i, sheets[i]) for i in range(len(prog.parts)))
@@ -319,6 +332,50 @@ def _curve_kind(curve):
     if isinstance(curve, program.Arc):
         return "arc+" if curve.sweep > 0 else "arc-"
     return "line"
+
+
+def is_rectangle(loop):
+    """True for four lines whose edges are exactly horizontal and vertical by turns."""
+    if len(loop.curves) != 4 or not all(isinstance(c, program.Line) for c in loop.curves):
+        return False
+    ends = [c.end for c in loop.curves]  # the last one is the start, as the cells read it
+    edges = [_edge_axis(a, b) for a, b in zip(ends[-1:] + ends, ends)]
+    return edges in (["x", "y", "x", "y"], ["y", "x", "y", "x"])
+
+
+def _edge_axis(a, b):
+    """The axis an edge runs along ("x" or "y"), or None when it is slanted (or no edge)."""
+    if a[1] == b[1] and a[0] != b[0]:
+        return "x"
+    return "y" if a[0] == b[0] and a[1] != b[1] else None
+
+
+def rectangle_twins(loop):
+    """{(curve, "x" or "y"): corner curve} for a rectangle's end cells that equal a corner's
+    (RECTANGLE_CORNERS): curves 0 and 2 end where one corner's x meets the other's y."""
+    start, opposite = RECTANGLE_CORNERS
+    a, b = (opposite, start) if loop.curves[start].end[1] == loop.curves[0].end[1] else (start, opposite)
+    return {(0, "x"): a, (0, "y"): b, (2, "x"): b, (2, "y"): a}
+
+
+def loop_stem(loop_cells):
+    """The alias stem a loop's cells share ("leg_0_e0_l0"), for the names of what it has beyond cells."""
+    return next(iter(loop_cells[0].aliases.values())).rsplit("_", 2)[0]
+
+
+def _rectangles(prog, sheets, own, linked):
+    """(part, alias) -> formula of every rectangle end cell that follows a corner's (copies follow
+    their first instance instead)."""
+    out = {}
+    for i, part in enumerate(prog.parts):
+        if i in linked:
+            continue
+        for ext, cells in zip(part.extrusions, own[i][1]):
+            for loop, loop_cells in zip(ext.profile.loops, cells.loops):
+                if is_rectangle(loop):
+                    for (c, key), corner in rectangle_twins(loop).items():
+                        out[(i, loop_cells[c].aliases[key])] = "=" + _ref(sheets[i], loop_cells[corner].aliases[key])
+    return out
 
 
 # ----------------------------------------------------------------------------- links between copies
@@ -650,8 +707,9 @@ def assign(data, path, value):
 # An attachment (see attachments.py) becomes formulas that keep it whatever is edited: a part
 # carried along an axis is moved there, by its App::Part's placement, by where its support's
 # face is now minus where its own face is now (both expressions of cells), plus the offset; a
-# span's end cells become expressions of its supports' faces. Only first instances get their
-# own formulas: a copy is moved by the image of its first instance's move.
+# span's end cells become expressions of its supports' faces, and across the span it is moved
+# the same way to keep its face or middle on its first support's (attachments.across). Only
+# first instances get their own formulas: a copy is moved by the image of its first instance's move.
 
 
 class Sum:
@@ -680,12 +738,13 @@ class Sum:
         return not self.terms and abs(self.const) < 1e-9
 
     def text(self):
-        """The expression as FreeCAD reads it ("Params_leg_0.leg_0_e0_d1 - 17.5")."""
+        """The expression as FreeCAD reads it ("Params_leg_0.leg_0_e0_d1 - 17.5"); the constant on the
+        nanometre grid, so a fit's float noise reads "- 30", not "- 29.999999923" or "+ 7.7e-08"."""
         out = ""
         for ref, c in self.terms.items():
             size = "" if abs(abs(c) - 1.0) < 1e-12 else number_text(abs(c)) + " * "
             out += ("-" if c < 0 else "") + size + ref if not out else (" - " if c < 0 else " + ") + size + ref
-        const = round(self.const, 9)
+        const = round(self.const, CONSTANT_DIGITS) + 0.0
         if not out:
             return number_text(const)
         if const:
@@ -752,17 +811,21 @@ def face_sum(part, cells, sheet, axis, side):
 class _Contacts:
     """The formulas of a program's attachments over the cells `plan` laid out."""
 
-    def __init__(self, prog, sheets, own, linked, attached):
+    def __init__(self, prog, sheets, own, linked, attached, rectangles):
         self.prog, self.sheets, self.own, self.linked = prog, sheets, own, linked
         self.index = {p.name: i for i, p in enumerate(prog.parts)}
         self.index[attachments.FLOOR] = None
-        self.driven, self.unbound, self.formulas, self.notes = {}, [], {}, {}
+        self.driven, self.unbound = {}, []
+        self.rectangles = frozenset(rectangles)  # the cells that follow a rectangle's corners
+        self.formulas, self.notes = dict(rectangles), dict.fromkeys(rectangles, RECTANGLE_NOTE)
         self._shifts = {}
         for a in attached:
             i = self.index[a.part]
             if i in linked:
                 continue  # a copy moves with its first instance
             self.driven[(i, a.axis_index)] = a
+        self.across = {(self.index[h.part], h.axis): h for h in attachments.across(prog, attached)
+                       if self.index[h.part] not in linked}
 
     def face(self, i, axis, side):
         return face_sum(self.prog.parts[i], self.own[i], self.sheets[i], axis, side)
@@ -774,6 +837,15 @@ class _Contacts:
         _, local = self.face(i, axis, side)
         shift = self.shift(i, axis)
         return None if local is None or shift is None else local + shift
+
+    def level(self, i, axis, side, world=False):
+        """Sum of part i's face `side` along `axis`, or of its middle for side 0 (`world`: plus its
+        move), or None when a face is no Sum."""
+        faces = [self.world_face(i, axis, s) if world else self.face(i, axis, s)[1]
+                 for s in ((-1, 1) if side == 0 else (side,))]
+        if any(f is None for f in faces):
+            return None
+        return faces[0] if len(faces) == 1 else (faces[0] + faces[1]) * 0.5
 
     def shift(self, i, axis):
         """Sum of how far part i is moved along `axis`, or None when that is no Sum (a turned copy)."""
@@ -791,15 +863,23 @@ class _Contacts:
                 return master if axis == 2 else (None if master is None or not master.is_zero else Sum())
             return None if master is None else master * link.signs[axis]
         a = self.driven.get((i, axis))
-        if a is None or a.kind == "spans":
+        if a is None:
+            h = self.across.get((i, axis))
+            return Sum() if h is None else self._kept_on(i, axis, self.index[h.support], (h.side, h.side), h.offset,
+                                                          "%s across its span on %s" % (h.part, h.support))
+        if a.kind == "spans":
             return Sum()
-        support = self.index[a.on[0].part]
-        there = self.world_face(support, axis, attachments.FACES[a.on[0].face][1])
-        _, here = self.face(i, axis, attachments.FACES[a.face][1])
+        sides = (attachments.FACES[a.on[0].face][1], attachments.FACES[a.face][1])
+        return self._kept_on(i, axis, self.index[a.on[0].part], sides, a.offset[0],
+                             "%s %s %s" % (a.part, a.kind, a.on[0].part))
+
+    def _kept_on(self, i, axis, support, sides, offset, what):
+        """Sum of the move that puts part i's level sides[1] at its support's level sides[0] plus `offset`."""
+        there, here = self.level(support, axis, sides[0], world=True), self.level(i, axis, sides[1])
         if there is None or here is None:
-            self.unbound.append("%s %s %s: a face is no expression of cells" % (a.part, a.kind, a.on[0].part))
+            self.unbound.append("%s: a face is no expression of cells" % what)
             return Sum()
-        return there + a.offset[0] - here
+        return there + offset - here
 
     def flatten(self):
         """Keep every face an attachment meets flat: the other end points at that face follow the
@@ -827,10 +907,11 @@ class _Contacts:
                   if abs(ext.plane.origin[axis] + sign * c.end[col] - end) <= 1e-6]
             if not at:
                 continue  # an arc bulges past its end points: the face is no cell's
-            first = loop[at[0]].aliases["xy"[col]]
-            for k in at[1:]:
+            first = next(loop[k].aliases["xy"[col]] for k in at  # a rectangle's face: its corner's cell
+                         if (i, loop[k].aliases["xy"[col]]) not in self.rectangles)
+            for k in at:
                 alias = loop[k].aliases["xy"[col]]
-                if (i, alias) not in self.formulas:
+                if alias != first and (i, alias) not in self.formulas:
                     self.formulas[(i, alias)] = "=" + _ref(sheet, first)
                     self.notes[(i, alias)] = note
 

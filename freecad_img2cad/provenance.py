@@ -9,7 +9,8 @@ proxy as ``freecad_img2cad.provenance.Provenance``: never rename either.
 import json
 
 FORMAT = "img2cad-provenance"
-FORMAT_VERSION = 2  # 2: Bindings also names each part's objects ("parts"), so deletions can be told apart
+FORMAT_VERSION = 3  # 2: Bindings also names each part's objects ("parts"), so deletions can be told apart;
+# 3: and each sketch's named constraints ("sketches"), so Sketcher edits reach the cells
 GROUP = "Img2CAD"
 
 _PROPERTIES = (
@@ -74,5 +75,6 @@ def records(doc):
 def bindings(obj):
     """The decoded Bindings property: {"model_sheet": name, "scale": alias, "cells": [[sheet, alias,
     address, paths]...], "parts": [{"container", "sheet", "bodies": [names], "features": [[name,
-    extrusion index]...]} per program part] (version 2 on)}."""
+    extrusion index]...]} per program part] (version 2 on), "sketches": {sketch name: [[constraint
+    name, expression, ["Sheet.alias" an edit moves, its own cell first]]...]} (version 3 on)}."""
     return json.loads(obj.Bindings)

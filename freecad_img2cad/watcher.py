@@ -6,11 +6,16 @@
   last valid shape until the cells are fixed, and it says that too.
 - When the spreadsheet of a part's first instance is deleted (with its part), the copies
   that follow it keep their current numbers instead of breaking: their formulas become values.
+- Before a recompute, a named constraint of a model's sketch that the user edited in the Sketcher
+  (its expression cleared, or its value changed) is written back to the cells it is bound to, and
+  bound again; when one of those cells is a formula (a copy's, a contact's, a named dimension's),
+  the constraint is bound again unchanged and a message names the cell to edit instead.
 
 Imports nothing heavy: FreeCAD loads it at start-up.
 """
 
 import json
+import math
 import re
 
 import FreeCAD
@@ -19,6 +24,8 @@ from . import parameters, provenance
 
 REFERENCE = re.compile(r"\b(Params_[A-Za-z0-9_]+)\.([A-Za-z_][A-Za-z0-9_]*)")
 MAX_CELLS = 6  # cells named in one message
+SKETCH_EDIT = "Img2CAD: Sketcher edit to cells"  # the undo step of a write-back
+VALUE_RTOL = 1e-9  # a constraint this close (relative) to what its cells give was not edited
 
 
 class ModelWatcher:
@@ -34,6 +41,16 @@ class ModelWatcher:
     def slotRecomputedObject(self, obj):
         if obj.TypeId == "Spreadsheet::Sheet":
             self.recomputed.add((obj.Document.Name, obj.Name))
+
+    def slotBeforeRecomputeDocument(self, doc):
+        if doc.Transacting or doc.Restoring:
+            return
+        for record in provenance.records(doc):
+            try:
+                take_sketch_edits(record)
+            except Exception as e:  # whatever the document holds, the recompute goes on
+                FreeCAD.Console.PrintError("Img2CAD: the Sketcher edits of %s were not written to its cells: %s\n"
+                                           % (record.Label, e))
 
     def slotRecomputedDocument(self, doc):
         sheets = {s for d, s in self.recomputed if d == doc.Name}
@@ -164,6 +181,171 @@ def keep_values_of_copies(record, sheet):
                 container.setExpression(path, None)
 
 
+# ----------------------------------------------------------------------------- Sketcher edits
+
+
+class _Edit:
+    """A named constraint the user changed: what it is bound to and the value they gave it (both in the
+    expression's units: mm, or degrees for an angle)."""
+
+    def __init__(self, sketch, name, expression, moves, wanted):
+        self.sketch, self.name, self.expression, self.moves, self.wanted = sketch, name, expression, moves, wanted
+        self.given = _evaluate(sketch, expression)  # what its cells give
+
+    @property
+    def changed(self):
+        return abs(self.wanted - self.given) > VALUE_RTOL * max(1.0, abs(self.given))
+
+
+def take_sketch_edits(record):
+    """Write the Sketcher edits of the model's touched sketches back to their cells, as one undo step:
+    every cell an edit moves (plain numbers only) moves by the difference, summed over the edits, each
+    read from the cells as they were; then each constraint is bound again. Differences of a constraint
+    that kept its expression count only while no cell edit waits for this recompute."""
+    touched = list(_touched_sketches(record))
+    if not touched:
+        return
+    trusted = not any("Touched" in s.State for s in [record.ModelSheet] + list(record.Sheets) if s is not None)
+    now = _as_now(record)
+    edits = [e for sketch, entries in touched for e in _sketch_edits(sketch, entries, trusted, now)]
+    if not edits:
+        return
+    doc = record.Document
+    own = bool(doc.UndoMode) and not doc.HasPendingTransaction
+    if own:
+        doc.openTransaction(SKETCH_EDIT)
+    try:
+        moves = {}  # "Sheet.alias" -> difference to add
+        for edit in edits:
+            _add_moves(record, edit, moves)
+            edit.sketch.setExpression(".Constraints." + edit.name, edit.expression)
+        for reference, difference in moves.items():
+            sheet_name, alias = reference.split(".", 1)
+            sheet = doc.getObject(sheet_name)
+            sheet.set(alias, parameters.number_text(_value(sheet, alias) + difference))
+    finally:
+        if own:
+            doc.commitTransaction()
+
+
+def _touched_sketches(record):
+    """(sketch, its bound constraints as built) of the model's sketches that changed since the last recompute."""
+    doc = record.Document
+    for name, entries in _bindings(record).get("sketches", {}).items():
+        sketch = doc.getObject(name)
+        if sketch is not None and sketch.TypeId == "Sketcher::SketchObject" and "Touched" in sketch.State:
+            yield sketch, entries
+
+
+def _sketch_edits(sketch, entries, trusted, now):
+    """The edits of one sketch: its named constraints without their expression or, when `trusted`, with
+    a value other than their cells give (or bound to another expression of another value). `now` gives
+    the cells' aliases as they are now. A constraint the user deleted or renamed is no longer followed."""
+    bound = dict(sketch.ExpressionEngine)
+    constraints = {c.Name: c for c in sketch.Constraints if c.Name}
+    for name, built, moves in entries:
+        constraint = constraints.get(name)
+        current = bound.get(".Constraints." + name)
+        if constraint is None or (current is not None and not trusted):
+            continue
+        ours = now(built)
+        wanted = _evaluate(sketch, current) if current not in (None, ours) else \
+            math.degrees(constraint.Value) if constraint.Type == "Angle" else constraint.Value
+        edit = _Edit(sketch, name, ours, [now(m) for m in moves], wanted)
+        if current is None or edit.changed:
+            yield edit
+
+
+def _add_moves(record, edit, moves):
+    """Add the edit's cell moves to `moves`, or refuse it (report naming the cell) when a cell is no number."""
+    if not edit.changed:
+        return
+    for reference in edit.moves:
+        sheet_name, alias = reference.split(".", 1)
+        why = _not_an_input(record, record.Document.getObject(sheet_name), alias)
+        if why:
+            refuse("Img2CAD: the Sketcher edit of %s in %s is undone: %s" % (edit.name, edit.sketch.Label, why))
+            return
+    own = edit.moves[0]
+    slope = _slope(edit, own)
+    if abs(slope) < 1e-12:
+        refuse("Img2CAD: the Sketcher edit of %s in %s is undone: its value does not follow %s"
+               % (edit.name, edit.sketch.Label, own))
+        return
+    for reference in edit.moves:
+        moves[reference] = moves.get(reference, 0.0) + (edit.wanted - edit.given) / slope
+    FreeCAD.Console.PrintMessage("Img2CAD: %s of %s = %g written to %s\n"
+                                % (edit.name, edit.sketch.Label, edit.wanted, ", ".join(edit.moves)))
+
+
+def _slope(edit, own):
+    """How much the edit's expression grows per unit of cell `own` (it is linear in it). The step is
+    a whole unit, which keeps round numbers round, taken back where a guard refuses it (a rectangle
+    that would turn inside out); 0 when neither way evaluates."""
+    for step in (1, -1):
+        probe = re.sub(r"\b%s\b" % re.escape(own), "(%s %+d)" % (own, step), edit.expression)
+        try:
+            return (_evaluate(edit.sketch, probe) - edit.given) / step
+        except Exception:  # FreeCAD's Base.FreeCADError: the guard's 1 / 0
+            continue
+    return 0.0
+
+
+def _not_an_input(record, sheet, alias):
+    """Why a Sketcher edit cannot write the cell, naming it and the input cells to edit instead
+    (where its formula leads); '' for a plain number."""
+    if sheet is None or sheet.TypeId != "Spreadsheet::Sheet" or not sheet.getCellFromAlias(alias):
+        return "its cell %s is gone" % alias
+    content = sheet.getContents(alias)
+    if content.startswith("="):
+        row = re.sub(r"^[A-Z]+", "", sheet.getCellFromAlias(alias))
+        note = sheet.getContents("C" + row) or "is a formula"
+        found = []
+        _add_with_sources(record, "%s.%s" % (sheet.Name, alias), found)
+        inputs = [c for c in found[1:] if not _contents(record, c).startswith("=")][:MAX_CELLS]
+        return "%s %s (formula %s): edit %s instead" % (alias, note, content, " or ".join(inputs) or "that formula")
+    if not isinstance(_value(sheet, alias), float):
+        return "%s.%s holds %s, not a number" % (sheet.Name, alias, _text(_value(sheet, alias)))
+    return ""
+
+
+def _as_now(record):
+    """A function of a text that names the model's bound cells under their built aliases: the text
+    with the aliases the cells have now (users may rename them)."""
+    doc = record.Document
+    address = {(s, a): where for s, a, where, _ in _bindings(record)["cells"]}
+
+    def renamed(match):
+        sheet = doc.getObject(match.group(1))
+        where = address.get(match.groups())
+        alias = sheet.getAlias(where) if sheet is not None and where else None
+        return "%s.%s" % (match.group(1), alias or match.group(2))
+
+    return lambda text: REFERENCE.sub(renamed, text)
+
+
+def _contents(record, reference):
+    sheet_name, alias = reference.split(".", 1)
+    sheet = record.Document.getObject(sheet_name)
+    return sheet.getContents(alias) if sheet is not None else ""
+
+
+def _evaluate(obj, expression):
+    value = obj.evalExpression(expression)
+    return float(getattr(value, "Value", value))
+
+
+def refuse(message):
+    """A refused edit: the report view and status bar (see `report`) and, in the GUI, a message box
+    once the running recompute is over."""
+    report(message)
+    if FreeCAD.GuiUp:
+        import FreeCADGui
+        from PySide import QtCore, QtGui
+
+        QtCore.QTimer.singleShot(0, lambda: QtGui.QMessageBox.warning(FreeCADGui.getMainWindow(), "Img2CAD", message))
+
+
 # ----------------------------------------------------------------------------- helpers
 
 
@@ -214,12 +396,14 @@ def _by_part(record, failed):
 
 
 def _reason(record, obj):
-    text = obj.getStatusString().strip()
+    text = " ".join(obj.getStatusString().split())
     if obj.TypeId == "Spreadsheet::Sheet":
         bad = [(a, _value(s, a)) for s, a in bound_cells(record) if s.Name == obj.Name]
         bad = ["%s: %s" % (a, v) for a, v in bad if isinstance(v, str) and v.startswith("ERR")]
         if bad:
             text = "; ".join(b.splitlines()[0] for b in bad[:MAX_CELLS])
+    elif obj.TypeId == "Sketcher::SketchObject" and "by zero in expression: 1 / 0" in text:
+        text = "a rectangle's width or height would change sign (a corner moved past the opposite side)"
     return " ".join(text.split())
 
 

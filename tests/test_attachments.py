@@ -1,6 +1,7 @@
 """Attachments found from a program's geometry, checked against its parts, and the formulas
 the planner makes of them (no FreeCAD: the formulas are evaluated here)."""
 
+import math
 import os
 import re
 
@@ -110,8 +111,12 @@ def test_malformed_dicts_are_refused_with_their_path(item, path):
 # ----------------------------------------------------------------------------- formulas
 
 
+FREECAD_FUNCTIONS = {"cos": lambda deg: math.cos(math.radians(deg)), "sin": lambda deg: math.sin(math.radians(deg))}
+
+
 def evaluate(plan, values):
-    """Every cell's value with the formulas evaluated (refs "Sheet.alias"), a dict by ref."""
+    """Every cell's value with the formulas evaluated (refs "Sheet.alias", and a turned copy's own
+    turn cell by its bare alias), a dict by ref; and the evaluator of an expression."""
     cells = {"%s.%s" % (p.sheet, c.alias): c for p in plan.parts for c in p.cells}
     cells.update({"%s.%s" % (plan.model_sheet, c.alias): c for c in plan.model_cells if not c.formula})  # named inputs
     done = {}
@@ -122,15 +127,44 @@ def evaluate(plan, values):
             if ref in values:  # a typed number replaces a formula, as in FreeCAD
                 done[ref] = values[ref]
             else:
-                done[ref] = cell.value if not cell.formula else expression(cell.formula[1:])
+                done[ref] = cell.value if not cell.formula else expression(cell.formula[1:], ref.split(".")[0])
         return done[ref]
 
-    def expression(text):
-        return eval(re.sub(r"Params_\w+\.\w+", lambda m: repr(value(m.group(0))), text))  # sums of numbers only
+    def expression(text, sheet=None):
+        text = re.sub(r"Params_\w+\.\w+", lambda m: repr(value(m.group(0))), text)
+        own = lambda m: repr(value("%s.%s" % (sheet, m.group(0)))) if "%s.%s" % (sheet, m.group(0)) in cells \
+            else m.group(0)
+        return eval(re.sub(r"\b[a-z]\w*\b", own, text), dict(FREECAD_FUNCTIONS))  # numbers, cos and sin only
 
     for ref in cells:
         value(ref)
     return done, expression
+
+
+def moved(prog, plan, values):
+    """The program FreeCAD's model would read back after `values` ({ref: number}) are typed in:
+    every cell evaluated into its program fields, each part moved by its planned shift."""
+    done, expression = evaluate(plan, values)
+    data = program.to_dict(prog)
+    for part in plan.parts:
+        for cell in part.cells:
+            for path in cell.paths:
+                parameters.assign(data, path, done["%s.%s" % (part.sheet, cell.alias)])
+    for part, move in zip(data["parts"], plan.shifts):
+        for ext in part["extrusions"] if move else ():
+            ext["plane"]["origin"] = [o + expression(m) for o, m in zip(ext["plane"]["origin"], move)]
+    return program.from_dict(data)
+
+
+def boxes(prog):
+    return {p.name: attachments.part_box(p) for p in prog.parts}
+
+
+def touching(prog, tol=0.01):
+    """The pairs of parts whose boxes touch (a box test: a necessary condition for the shapes)."""
+    found = boxes(prog)
+    names = sorted(found)
+    return {(a, b) for k, a in enumerate(names) for b in names[k + 1:] if found[a].touches(found[b], tol)}
 
 
 def contact_plan(name):
@@ -157,6 +191,35 @@ def test_stretchers_follow_the_faces_of_legs_moved_in():
     assert stretcher_1.note == "follows stretcher_0"
     notes = {c.alias: c.note for p in plan.parts for c in p.cells}
     assert notes["stretcher_0_e0_d1"] == "spans leg_0 to leg_2"
+
+
+def test_only_a_span_nothing_else_holds_keeps_its_place_on_its_first_support_across():
+    chair = {(h.part, h.support, attachments.AXES[h.axis], h.side, h.offset)
+             for h in attachments.across(example("chair"), attachments.derive(example("chair")))}
+    assert chair == {("stretcher_0", "leg_0", "x", 0, 0.0), ("stretcher_1", "leg_1", "x", 0, 0.0),
+                     ("stretcher_2", "leg_2", "y", 0, 0.0)}  # on the legs' middles
+    cabinet = example("cabinet")
+    assert attachments.across(cabinet, attachments.derive(cabinet)) == ()  # the back panel meets the shelf and bottom
+
+
+@pytest.mark.parametrize("edits", [{"Params_leg_0.leg_0_e0_ox": -150}, {"Params_leg_0.leg_0_e0_oy": -160},
+                                   {"Params_model.seat_width": 380}, {"Params_model.seat_depth": 360},
+                                   {"Params_leg_0.leg_0_e0_ox": -150, "Params_leg_0.leg_0_e0_oy": -160}])
+def test_stretchers_follow_the_legs_they_span_sideways(edits):
+    prog, plan = contact_plan("chair")
+    after = moved(prog, plan, edits)
+    box = boxes(after)
+    for a in attachments.derive(prog):
+        if a.kind != "spans":
+            continue
+        part, legs = box[a.part], [box[s] for s in a.supports]
+        across = 1 - a.axis_index  # the other horizontal axis
+        for leg in legs:
+            assert part.touches(leg, 0.01), (a.part, edits)
+            assert leg.lo[across] - 1e-6 <= part.lo[across] and part.hi[across] <= leg.hi[across] + 1e-6, a.part
+        assert legs[0].lo[a.axis_index] - 1e-6 <= part.lo[a.axis_index] \
+            and part.hi[a.axis_index] <= legs[1].hi[a.axis_index] + 1e-6, a.part  # no end pokes out
+    assert touching(prog) <= touching(after)
 
 
 def test_a_face_an_attachment_meets_stays_flat():

@@ -183,8 +183,28 @@ def test_equal_and_negated_values_link_to_the_first_instance():
     assert f["leg_3_e0_d1"] == "=Params_leg_0.leg_0_e0_d1"
     assert f["leg_3_e0_l0_c0_x"] == "=-Params_leg_0.leg_0_e0_l0_c2_x"  # mirrored: the profile turns over too
     assert formulas(plan, "leg_1")["leg_1_e0_oy"] == "=Params_leg_0.leg_0_e0_oy"
-    assert all(v is None for v in formulas(plan, "leg_0").values())
+    assert {a: v for a, v in formulas(plan, "leg_0").items() if v} == RECTANGLE_FORMULAS  # the rest are numbers
     assert plan.parts[3].master == "leg_0" and plan.parts[0].master is None
+
+
+RECTANGLE_FORMULAS = {  # rect(): the start corner is curve 3's end, the opposite one curve 1's
+    "leg_0_e0_l0_c0_x": "=Params_leg_0.leg_0_e0_l0_c1_x", "leg_0_e0_l0_c0_y": "=Params_leg_0.leg_0_e0_l0_c3_y",
+    "leg_0_e0_l0_c2_x": "=Params_leg_0.leg_0_e0_l0_c3_x", "leg_0_e0_l0_c2_y": "=Params_leg_0.leg_0_e0_l0_c1_y"}
+
+
+def test_a_rectangle_is_its_start_and_opposite_corners():
+    plan = parameters.plan(legs([(0, 0, 0)]))
+    cells = {c.alias: c for c in plan.parts[0].cells}
+    assert {a: c.formula for a, c in cells.items() if c.formula} == RECTANGLE_FORMULAS
+    assert all(cells[a].note == parameters.RECTANGLE_NOTE for a in RECTANGLE_FORMULAS)
+    upright_first = {"start": [0, 0],
+                     "curves": [{"type": "line", "end": p} for p in ([0, -5], [8, -5], [8, 0], [0, 0])]}
+    loop = legs([(0, 0, 0)], upright_first).parts[0].extrusions[0].profile.outer
+    assert parameters.is_rectangle(loop)
+    assert parameters.rectangle_twins(loop) == {(0, "x"): 3, (0, "y"): 1, (2, "x"): 1, (2, "y"): 3}
+    slanted = {"start": [0, 0], "curves": [{"type": "line", "end": p} for p in ([10, 0], [10, 10], [1e-9, 10], [0, 0])]}
+    loop = legs([(0, 0, 0)], slanted).parts[0].extrusions[0].profile.outer
+    assert not parameters.is_rectangle(loop)  # exactly axis-aligned only: its cells must give the program back
 
 
 def test_zero_is_linked_as_equal_never_as_negated():
@@ -203,7 +223,7 @@ def test_different_structure_or_label_is_not_linked():
     prog = make([part("leg", 0), part("leg", 1, outer=tri), part("arm", 0)])
     plan = parameters.plan(prog)
     assert [p.master for p in plan.parts] == [None, None, None]
-    assert all(c.formula is None for p in plan.parts for c in p.cells)
+    assert all(c.formula is None or c.note == parameters.RECTANGLE_NOTE for p in plan.parts for c in p.cells)
 
 
 def test_turned_copies_link_origin_and_yaw_through_a_turn_cell():

@@ -37,17 +37,19 @@ CASES = {
             (None, "seat_height", 50, [("seat_0", "ZMax", 50), ("back_0", "ZMin", 50), ("leg_3", "ZLength", 50)]),
             ("leg_0", "leg_0_e0_d1", 30, [("leg_0", "ZLength", 30), ("leg_3", "ZLength", 30), ("seat_0", "ZMax", 30)]),
             (None, "seat_width", 60, [("seat_0", "XLength", 60)]),
+            ("leg_0", "leg_0_e0_ox", 30, [("stretcher_0", "XMin", 30), ("stretcher_0", "XLength", 0)]),  # legs in
         ],
         "symmetry": [("leg_0", "leg_1", ("mirror", X)), ("leg_0", "leg_2", ("mirror", Y)),
-                     ("leg_2", "leg_3", ("mirror", X))],
+                     ("leg_2", "leg_3", ("mirror", X)), ("stretcher_0", "stretcher_1", ("mirror", X))],
     },
     "office_chair": {
-        "edits": [  # the spoke's tip is its profile's two far corners
+        "edits": [  # the spoke's tip is its profile's two far corners; spoke_length moves both, and the casters
+            (None, "spoke_length", -80, [("spoke_0", "YLength", -80), ("caster_0", "YMin", 80)]),
             ("spoke_0", "spoke_0_e0_l0_c0_x", 40, [("spoke_0", "YLength", 40)]),
             ("spoke_0", "spoke_0_e0_l0_c1_x", 40, [("spoke_0", "YLength", 0)]),
         ],
-        "symmetry": [("spoke_0", "spoke_%d" % k, ("turn", 72 * k)) for k in range(1, 5)]
-                    + [("arm_0", "arm_1", ("mirror", X))],
+        "symmetry": [(first, "%s_%d" % (first[:-2], k), ("turn", 72 * k)) for first in ("spoke_0", "caster_0")
+                     for k in range(1, 5)] + [("arm_0", "arm_1", ("mirror", X))],
     },
     "pedestal_table": {
         "edits": [

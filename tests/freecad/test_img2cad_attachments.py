@@ -166,6 +166,32 @@ class ChairStory(ContactCase):
         self.assertLess(leg.YMin, stretcher.YMin)
         self.assertAlmostEqual(part_shape(model, "stretcher_2").BoundBox.XLength, 340, delta=1e-6)
 
+    def test_legs_moved_sideways_keep_each_stretcher_on_both_its_legs(self):
+        prog = load_example("chair")
+        model = self.build(prog)
+        pairs = contacts(model)
+        spans = [a for a in builder.contacts_of(prog) if a.kind == "spans"]
+        for part, alias, value in ((None, "seat_width", 380), ("leg_0", "leg_0_e0_ox", -140),
+                                   ("leg_0", "leg_0_e0_oy", -160)):  # legs 30, 40 and 10 mm in
+            what = "%s = %g" % (alias, value)
+            self.edit(model, part, alias, value)
+            self.assertTrue(self.valid(model), what)
+            self.assertContactsHeld(model, pairs, what)
+            for a in spans:
+                self.assertWithinSupports(model, a, what)
+
+    def assertWithinSupports(self, model, span, what):
+        """The spanning part pokes out past neither support: across the span it lies within each,
+        along it within the two."""
+        box = part_shape(model, span.part).BoundBox
+        supports = [part_shape(model, s).BoundBox for s in span.supports]
+        along, across = "XY"[span.axis_index], "YX"[span.axis_index]
+        for support in supports:
+            self.assertGreaterEqual(getattr(box, across + "Min"), getattr(support, across + "Min") - 1e-6, what)
+            self.assertLessEqual(getattr(box, across + "Max"), getattr(support, across + "Max") + 1e-6, what)
+        self.assertGreaterEqual(getattr(box, along + "Min"), getattr(supports[0], along + "Min") - 1e-6, what)
+        self.assertLessEqual(getattr(box, along + "Max"), getattr(supports[1], along + "Max") + 1e-6, what)
+
     def test_the_edited_chair_reads_back_to_a_program_that_rebuilds_the_same_shapes(self):
         model = self.build(load_example("chair"))
         self.edit(model, "leg_0", "leg_0_e0_d1", 480)

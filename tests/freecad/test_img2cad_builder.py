@@ -153,6 +153,15 @@ def reference_object(prog):
     return shape
 
 
+def numbers(value):
+    """Every number of a program dict, in document order."""
+    if isinstance(value, dict):
+        return [n for k in sorted(value) for n in numbers(value[k])]
+    if isinstance(value, list):
+        return [n for v in value for n in numbers(v)]
+    return [value] if isinstance(value, float) else []
+
+
 def part_shape(model, name):
     shapes = [builder.placed_shape(b) for b in model.part_bodies[name]]
     shape = shapes[0]
@@ -220,6 +229,47 @@ class FreeCADCase(unittest.TestCase):
         for body in model.bodies:
             self.assertTrue(body.Shape.isValid())
             self.assertEqual(len(body.Shape.Solids), 1, body.Label)
+
+    def assertIntentDimensions(self, model, prog):
+        """Every sketch solves with no redundant or conflicting constraint and no freedom left (0.20 has no
+        DoF getter: solve() is 0, -2 redundant, -3 conflicting, -4 over-constrained); every constraint
+        bound to a cell is named, uniquely; rectangles have a width and height, circles a Radius."""
+        plan = {p.part: p for p in parameters.plan(prog, contacts=builder.contacts_of(prog)).parts}
+        for part in prog.parts:
+            for j, ext in enumerate(part.extrusions):
+                sketch = self.doc.getObject("%s_e%d_sketch" % (part.name, j))
+                self.assertEqual(sketch.solve(), 0, sketch.Label)
+                self.assertTrue(sketch.FullyConstrained, sketch.Label)
+                named = {c.Name: c for c in sketch.Constraints if c.Name}
+                self.assertEqual(len(named), len([c for c in sketch.Constraints if c.Name]), sketch.Label)
+                bound = dict(sketch.ExpressionEngine)
+                self.assertEqual({path for path in bound if path.startswith(".Constraints.")},
+                                 {".Constraints." + n for n in named}, sketch.Label)
+                for loop, cells in zip(ext.profile.loops, plan[part.name].extrusions[j].loops):
+                    self.assertLoopDimensions(sketch, named, loop, cells)
+
+    def assertLoopDimensions(self, sketch, named, loop, cells):
+        stem = parameters.loop_stem(cells)
+        if loop.is_circle:
+            self.assertEqual(named[cells[0].aliases["r"]].Type, "Radius")
+            self.assertAlmostEqual(named[cells[0].aliases["r"]].Value, loop.curves[0].radius, delta=1e-9)
+            return
+        rectangle = parameters.is_rectangle(loop)
+        self.assertEqual(stem + "_width" in named, rectangle, stem)
+        if not rectangle:
+            self.assertTrue(all(c.aliases["x"] in named and c.aliases["y"] in named for c in cells), stem)
+            return
+        corner, opposite = (loop.curves[k].end for k in parameters.RECTANGLE_CORNERS)
+        for axis, kind, name in ((0, "DistanceX", "width"), (1, "DistanceY", "height")):
+            constraint = named["%s_%s" % (stem, name)]
+            self.assertEqual(constraint.Type, kind)
+            self.assertAlmostEqual(constraint.Value, opposite[axis] - corner[axis], delta=1e-9)
+            self.assertAlmostEqual(named[cells[parameters.RECTANGLE_CORNERS[0]].aliases["xy"[axis]]].Value,
+                                   corner[axis], delta=1e-9)
+        first = named[cells[parameters.RECTANGLE_CORNERS[0]].aliases["x"]].Second - parameters.RECTANGLE_CORNERS[0]
+        upright = {c.First for c in sketch.Constraints if c.Type in ("Horizontal", "Vertical")}
+        self.assertTrue(set(range(first, first + 4)) <= upright, stem)
+        self.assertNotIn(cells[0].aliases["x"], named)  # that corner follows the two others
 
     def assertMatchesProgram(self, model, prog):
         """Each part's bodies have the reference part's volume and bounding box."""
@@ -437,6 +487,34 @@ class Links(FreeCADCase):
         self.assertSameVolume(after.Volume, 8 * before.Volume, 1e-9)
 
 
+class IntentDimensions(FreeCADCase):
+    def test_rectangles_any_way_round_holes_and_circles(self):
+        upright = {"start": [40, 0],
+                   "curves": [{"type": "line", "end": p} for p in ([40, 30], [0, 30], [0, 0], [40, 0])]}
+        prog = make_program([("seat", 0, [extrusion(upright, holes=[rect(5, 5, 15, 25), circle(28, 15, 5)])]),
+                             ("leg", 0, [extrusion(rect(-15, -15, 15, 15), origin=(0, 0, -400),
+                                                   extent=("one_sided", 400.0))])])
+        model = self.build(prog)
+        self.assertBuiltValid(model, prog)
+        self.assertIntentDimensions(model, prog)
+        self.assertMatchesProgram(model, prog)
+        named = {c.Name: c for c in self.doc.getObject("seat_0_e0_sketch").Constraints if c.Name}
+        self.assertEqual(named["seat_0_e0_l0_width"].Value, -40)  # from the start corner (40, 0) to (0, 30)
+        self.assertEqual(named["seat_0_e0_l1_height"].Value, 20)
+
+    def test_a_rectangle_corner_cell_moves_both_its_edges_and_the_others_show_they_follow(self):
+        prog = make_program([("seat", 0, [extrusion(rect(-50, -30, 50, 30))])])
+        model = self.build(prog)
+        sheet = model.sheets["seat_0"]
+        self.assertEqual(sheet.getContents("seat_0_e0_l0_c0_x"), "=seat_0_e0_l0_c1_x")
+        self.assertEqual(sheet.getContents("C%s" % sheet.getCellFromAlias("seat_0_e0_l0_c0_x")[1:]),
+                         parameters.RECTANGLE_NOTE)
+        self.set_cell(model, "seat_0", "seat_0_e0_l0_c1_x", 60)
+        self.set_cell(model, "seat_0", "seat_0_e0_l0_c3_y", -40)
+        self.assertBox(model.bodies[0].Shape.BoundBox, (-50, -40, 0, 60, 30, 10))
+        self.assertEqual(sheet.get("seat_0_e0_l0_c0_x"), 60)
+
+
 def cut_away():
     """A valid program no builder can make a solid of: its only cut removes the whole seat."""
     return make_program([("seat", 0, [
@@ -565,6 +643,47 @@ class Examples(FreeCADCase):
         for path, value in changes.items():
             parameters.assign(data, path, value)
         return program.from_dict(data)
+
+    def test_every_sketch_of_every_example_has_intent_dimensions(self):
+        for name in EXAMPLES:
+            with self.subTest(example=name):
+                prog = load_example(name)
+                self.assertIntentDimensions(self.build(prog), prog)
+                App.closeDocument(self.doc.Name)
+                self.doc = App.newDocument("Img2CADTest")
+
+    def test_every_example_reads_back_exactly_from_its_fcstd(self):
+        """Program -> FCStd -> program gives every number back bit for bit, but for turned copies,
+        whose origins their cells compute with cos and sin (to 1e-9)."""
+        import shutil
+        import tempfile
+
+        from freecad_img2cad import readback
+
+        folder = tempfile.mkdtemp()
+        try:
+            for name in EXAMPLES:
+                with self.subTest(example=name):
+                    prog = load_example(name)
+                    self.build(prog)
+                    path = os.path.join(folder, name + ".FCStd")
+                    self.doc.saveAs(path)
+                    App.closeDocument(self.doc.Name)
+                    self.doc = App.openDocument(path)
+                    got = readback.read_program(self.doc)
+                    App.closeDocument(self.doc.Name)
+                    self.doc = App.newDocument("Img2CADTest")
+                    self.assertEqual(got.attachments, tuple(builder.contacts_of(prog)))
+                    turned = {p.part for p in parameters.plan(prog).parts
+                              if p.part + "_turn" in {c.alias for c in p.cells}}
+                    for a, b in zip(program.to_dict(got)["parts"], program.to_dict(prog)["parts"]):
+                        if "%s_%d" % (a["label"], a["instance"]) not in turned:
+                            self.assertEqual(a, b)
+                            continue
+                        for x, y in zip(numbers(a), numbers(b)):
+                            self.assertAlmostEqual(x, y, delta=1e-9 * max(1.0, abs(y)))
+        finally:
+            shutil.rmtree(folder)
 
     def test_chair(self):
         prog, model = self.build_example("chair")

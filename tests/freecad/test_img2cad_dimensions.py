@@ -5,9 +5,11 @@ measures the parts' shapes: what the name sets moves by the edit, what sits on i
 every contact that touched as built still touches (distToShape within CONTACT_TOL).
 """
 
-from freecad_img2cad import readback
+import FreeCAD as App
+
+from freecad_img2cad import parameters, program, readback
 from test_img2cad_attachments import ContactCase, contacts
-from test_img2cad_builder import load_example, part_shape, reference_part
+from test_img2cad_builder import BOX_TOL, load_example, part_shape, reference_part
 
 
 class NamedDimensionCase(ContactCase):
@@ -22,6 +24,12 @@ class NamedDimensionCase(ContactCase):
         self.set_cell(model, None, name, value + change)
         self.assertContactsHeld(model, pairs, "%s + %g" % (name, change))
         return model
+
+    def assertTurnedImage(self, model, first, copy, degrees):
+        """Part `copy` is part `first` turned by `degrees` about the z axis (bounding boxes)."""
+        turned = part_shape(model, first).copy()
+        turned.rotate(App.Vector(0, 0, 0), App.Vector(0, 0, 1), degrees)
+        self.assertSameBox(part_shape(model, copy).BoundBox, turned.BoundBox, BOX_TOL)
 
     def assertReadsBack(self, model):
         """The edited model reads back into a program whose parts rebuild the shapes the model shows."""
@@ -63,6 +71,19 @@ class ChairDimensions(NamedDimensionCase):
         model = self.edited("chair", "back_height", 40)
         self.assertAlmostEqual(self.box(model, "back_0").ZMax, back.ZMax + 40, delta=1e-6)
         self.assertAlmostEqual(self.box(model, "back_0").ZMin, back.ZMin, delta=1e-6)
+
+
+class OfficeChairDimensions(NamedDimensionCase):
+    def test_spoke_length_reaches_all_five_spokes_out_with_their_casters(self):
+        before = self.build(load_example("office_chair"))
+        spoke, caster = self.box(before, "spoke_0"), self.box(before, "caster_0")
+        model = self.edited("office_chair", "spoke_length", -80)  # 250 mm: the casters used to float 35 mm away
+        self.assertAlmostEqual(self.box(model, "spoke_0").YMin, spoke.YMin + 80, delta=1e-6)
+        self.assertAlmostEqual(self.box(model, "caster_0").YMin, caster.YMin + 80, delta=1e-6)
+        for k in range(1, 5):
+            self.assertTurnedImage(model, "spoke_0", "spoke_%d" % k, 72 * k)
+            self.assertTurnedImage(model, "caster_0", "caster_%d" % k, 72 * k)
+        self.assertReadsBack(model)
 
 
 class TableDimensions(NamedDimensionCase):
@@ -123,3 +144,15 @@ class CabinetDimensions(NamedDimensionCase):
         self.assertAlmostEqual(self.box(model, "shelf_0").XLength, shelf.XLength - 12, delta=1e-6)
         self.assertAlmostEqual(self.box(model, "shelf_0").ZLength, shelf.ZLength + 6, delta=1e-6)
         self.assertReadsBack(model)
+
+
+class FittedNumbers(NamedDimensionCase):
+    def test_float_noise_leaves_the_formulas_and_moves_the_model_less_than_a_nanometre(self):
+        data = program.to_dict(load_example("chair"))
+        parameters.assign(data, "parts[1].extrusions[0].extent.distance", 430 + 7.7e-8)  # leg_0, as a fit leaves it
+        prog = program.from_dict(data)
+        model = self.build(prog)
+        self.assertEqual(model.sheets["leg_0"].getContents("leg_0_e0_d1"), "=Params_model.seat_height - 30")
+        parts = {p.name: p for p in prog.parts}
+        for name in ("leg_0", "leg_3", "seat_0", "stretcher_0"):  # no arcs on their boxes: exact references
+            self.assertSameBox(self.box(model, name), reference_part(parts[name]).BoundBox, 1e-6)

@@ -10,18 +10,9 @@ import Part
 
 from freecad_img2cad import builder, program, readback
 from test_img2cad_builder import (EXAMPLES, FreeCADCase, circle, extrusion, five_spokes, four_legs, load_example,
-                                  make_program, rect, slotted_top)
+                                  make_program, numbers, rect, slotted_top)
 
 TOL = 1e-9
-
-
-def numbers(value):
-    """Every number of a program dict, in document order, for tolerant comparison."""
-    if isinstance(value, dict):
-        return [n for k in sorted(value) for n in numbers(value[k])]
-    if isinstance(value, list):
-        return [n for v in value for n in numbers(v)]
-    return [value] if isinstance(value, float) else []
 
 
 def add_sketch(body, placement, geometry):
