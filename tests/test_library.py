@@ -118,3 +118,19 @@ def test_the_silhouette_compare_ignores_where_and_how_large_the_object_is_in_the
     assert bank.ious(packed, moved)[0, 0] > 0.9
     assert bank.ious(packed, wide)[0, 0] < 0.5
     assert not bank.normalised(np.zeros((10, 10), bool)).any()
+
+
+def test_a_library_larger_than_one_chunk_ranks_by_each_silhouettes_own_iou():
+    """Thousands of programs are compared in chunks of 64-bit words: every program's IoU is
+    still its own (the chunk borders and the precomputed counts change nothing)."""
+    rng = np.random.default_rng(0)
+    masks = rng.random((bank.CHUNK + 7, 2, bank.SIDE, bank.SIDE)) < rng.random((bank.CHUNK + 7, 2, 1, 1))
+    packed = np.packbits(masks.reshape(len(masks), 2, -1), axis=2)
+    photo = np.zeros((bank.SIDE, bank.SIDE), bool)
+    photo[5:40, 10:30] = True
+    query = bank.normalised(photo)
+    inter = (masks & query).sum(axis=(2, 3))
+    union = (masks | query).sum(axis=(2, 3))
+    expected = inter / np.maximum(union, 1)
+    assert np.allclose(bank.ious(packed, photo), expected)
+    assert np.allclose(bank.ious(packed, photo, bank.counts(packed)), expected)

@@ -72,6 +72,7 @@ class Library:
         self.category, self.mean, self.axes = category, mean, axes
         self.embeddings, self.silhouettes, self.blobs = embeddings, silhouettes, blobs
         self.ids, self.styles, self.encoder_id, self.meta = ids, styles, encoder_id, meta
+        self._silhouette_counts = None
 
     def __len__(self):
         return len(self.ids)
@@ -87,7 +88,9 @@ class Library:
         similarity = self.embeddings.astype(np.float32) @ self.project(vector[None])[0]
         if mask is None or not np.any(mask):
             return similarity, None, None
-        overlap = bank.ious(self.silhouettes, mask)
+        if self._silhouette_counts is None:
+            self._silhouette_counts = bank.counts(self.silhouettes)
+        overlap = bank.ious(self.silhouettes, mask, self._silhouette_counts)
         return similarity, overlap.max(axis=1), overlap.argmax(axis=1)
 
     def nearest(self, vector, k=1, mask=None):

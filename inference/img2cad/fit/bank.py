@@ -20,6 +20,7 @@ SIDE = 48
 RENDER_SIDE = 128
 VIEWS = tuple(viewpoint.start(a, e) for a in range(-180, 180, 20) for e in (8.0, 22.0, 38.0))
 BYTES = SIDE * SIDE // 8
+CHUNK = 512  # programs compared at once
 
 
 def normalised(mask, side=SIDE):
@@ -46,9 +47,27 @@ def silhouettes(prog):
     return np.packbits(np.stack(drawn).reshape(len(VIEWS), -1), axis=1)
 
 
-def ious(bank, mask):
-    """(N, V) IoU of each packed silhouette in `bank` (N, V, BYTES) with the normalised `mask`."""
-    query = np.packbits(normalised(mask).ravel())
-    inter = np.bitwise_count(bank & query).sum(axis=2, dtype=np.int32)
-    union = np.bitwise_count(bank).sum(axis=2, dtype=np.int32) + int(np.bitwise_count(query).sum()) - inter
+def counts(bank):
+    """(N, V) set pixels of each packed silhouette: a library computes them once, not per photo."""
+    return np.bitwise_count(_words(bank)).sum(axis=2, dtype=np.int32)
+
+
+def ious(bank, mask, bank_counts=None):
+    """(N, V) IoU of each packed silhouette in `bank` (N, V, BYTES) with the normalised `mask`.
+
+    Compared 64 bits at a time and CHUNK programs at a time, so a library of thousands costs
+    tens of milliseconds and no bank-sized temporary."""
+    query = _words(np.packbits(normalised(mask).ravel()))
+    if bank_counts is None:
+        bank_counts = counts(bank)
+    words = _words(bank)
+    inter = np.zeros(words.shape[:2], np.int32)
+    for i in range(0, len(words), CHUNK):
+        inter[i:i + CHUNK] = np.bitwise_count(words[i:i + CHUNK] & query).sum(axis=2)
+    union = bank_counts + int(np.bitwise_count(query).sum()) - inter
     return inter / np.maximum(union, 1)
+
+
+def _words(packed):
+    """The packed bytes as 64-bit words (BYTES is a multiple of 8)."""
+    return np.ascontiguousarray(packed).view(np.uint64)
