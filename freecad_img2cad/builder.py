@@ -485,7 +485,8 @@ class _Builder:
         record.Program = program.dumps(replace(self.prog, attachments=tuple(self.contacts)))
         record.Bindings = json.dumps({"model_sheet": self.model_sheet.Name, "scale": parameters.SCALE_ALIAS,
                                       "cells": self.plan.bindings(), "parts": self.layout,
-                                      "sketches": self.sketches})
+                                      "sketches": self.sketches,
+                                      "rectangles": parameters.rectangle_followers(self.prog, self.plan)})
         record.Root = self.root.Name
         record.ModelSheet = self.model_sheet
         record.Sheets = sheets

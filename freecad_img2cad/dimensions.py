@@ -47,15 +47,16 @@ class PartCells:
     formulas: frozenset
 
 
-def derive(prog, parts, contacts, linked, turned=frozenset()):
+def derive(prog, parts, contacts, linked, turned=None):
     """The named dimensions of `prog` (a list of Dimension), for its category.
 
     `parts`: PartCells per part; `contacts`: its attachments; `linked`: copy index -> master index;
-    `turned`: the first instances of turned copies (a star base, which no width moves)."""
+    `turned`: first instance -> the (x, y) of the vertical axis its turned copies turn about (a star base,
+    which no width moves)."""
     found = _CATEGORIES.get(prog.category)
     if found is None:
         return []
-    model = _Model(prog, parts, contacts, linked, turned)
+    model = _Model(prog, parts, contacts, linked, turned or {})
     return [replace(d, value=round(d.value, 6) + 0.0) for d in found(model) if d is not None and d.drives]
 
 
@@ -228,12 +229,6 @@ def _face(box, axis, side):
     return box.hi[axis] if side > 0 else box.lo[axis]
 
 
-def _rotation_centre(symmetry):
-    from .parameters import _rotation_centre as centre  # parameters imports this module
-
-    return centre(symmetry)
-
-
 def _middle_planes(symmetry):
     from .parameters import _mirror_planes  # parameters imports this module
 
@@ -270,7 +265,7 @@ def _chair(m):
 def _spoke_length(m, spoke):
     """How far a star base reaches from the column axis: the first spoke's tip moves out, and what it
     rests on beyond its middle (its caster) with it; the turned copies follow both."""
-    centre, box = _rotation_centre(m.prog.symmetry), m.boxes[spoke]
+    centre, box = m.turned[spoke], m.boxes[spoke]
     reach = {(k, s): s * (_face(box, k, s) - centre[k]) for k in (0, 1) for s in (-1, 1)}
     axis, side = max(reach, key=reach.get)  # the tip: the face farthest from the axis
     middle = attachments._centre(box, axis)

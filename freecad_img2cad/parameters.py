@@ -20,12 +20,13 @@ from which no later scale brings it back.
 
 Repeated parts are linked when the whole copy is an image of its part's first
 instance (see `links`): mirrored about the object's middle planes, repeated with
-a shift, or turned about the vertical axis (spokes 72 degrees apart; the angle sits
+a shift, or turned about a vertical axis (spokes 72 degrees apart; the angle sits
 in the copy's ``<part>_turn`` cell). Its cells then become formulas of the first
 instance's cells that keep it that image whatever is edited there; a part of the
 same label that is no such image keeps its own numbers.
 """
 
+import collections
 import math
 import re
 from dataclasses import dataclass, replace
@@ -39,6 +40,7 @@ GUARDED_SCALE_ALIAS = "positive_scale"
 SHEET_PREFIX = "Params_"
 LINK_TOL = 1e-6  # relative (to max(1, |value|)) tolerance for detecting linked values
 CONSTANT_DIGITS = 6  # a formula's constant is written to the nanometre (1e-6 mm), as attachment offsets are
+CENTRE_DIGITS = 9  # a turn centre is written to 1e-9 mm: float noise (2.8e-14) reads 0, copies stay images
 FIRST_ROW = 2  # row 1 holds the column headers
 RECTANGLE_CORNERS = (3, 1)  # the curves whose end cells hold a rectangle: its start corner, the opposite one
 RECTANGLE_NOTE = "follows its rectangle's corner"
@@ -217,7 +219,7 @@ def _named(prog, formed, own, contacts, linked, model_sheet):
     (a cell two names drive sums their terms)."""
     parts = [dimensions.PartCells(e, frozenset(c.alias for c in cells if c.formula))
              for cells, (_, e) in zip(formed, own)]
-    turned = frozenset(link.master for link in linked.values() if link.turn is not None)
+    turned = {link.master: link.centre for link in linked.values() if link.turn is not None}
     named = dimensions.derive(prog, parts, contacts, {i: link.master for i, link in linked.items()}, turned)
     merged = {}
     for d in named:
@@ -368,24 +370,41 @@ def _rectangles(prog, sheets, own, linked):
     their first instance instead)."""
     out = {}
     for i, part in enumerate(prog.parts):
-        if i in linked:
-            continue
-        for ext, cells in zip(part.extrusions, own[i][1]):
-            for loop, loop_cells in zip(ext.profile.loops, cells.loops):
-                if is_rectangle(loop):
-                    for (c, key), corner in rectangle_twins(loop).items():
-                        out[(i, loop_cells[c].aliases[key])] = "=" + _ref(sheets[i], loop_cells[corner].aliases[key])
+        if i not in linked:
+            for follower, corner in _rectangle_pairs(part, own[i][1]):
+                out[(i, follower)] = "=" + _ref(sheets[i], corner)
     return out
+
+
+def rectangle_followers(prog, plan):
+    """[sheet, follower alias, corner alias, the follower's formula as built, whether the part is a copy] of
+    every rectangle end cell that stands for a corner's: no sketch reads it, so only its formula keeps it true."""
+    out = []
+    for part, sheet in zip(prog.parts, plan.parts):
+        formulas = {c.alias: c.formula for c in sheet.cells}
+        for follower, corner in _rectangle_pairs(part, sheet.extrusions):
+            out.append([sheet.sheet, follower, corner, formulas[follower], sheet.master is not None])
+    return out
+
+
+def _rectangle_pairs(part, extrusions):
+    """(follower alias, corner alias) of each rectangle end cell that equals a corner's (`rectangle_twins`)."""
+    for ext, cells in zip(part.extrusions, extrusions):
+        for loop, loop_cells in zip(ext.profile.loops, cells.loops):
+            if is_rectangle(loop):
+                for (c, key), corner in rectangle_twins(loop).items():
+                    yield loop_cells[c].aliases[key], loop_cells[corner].aliases[key]
 
 
 # ----------------------------------------------------------------------------- links between copies
 #
 # A copy is linked only when the whole part is an image of an earlier first instance under one
 # map of the object: itself, mirrored about the object's middle planes x = c / y = c (the
-# program's reflection plane, else x = 0 and y = 0), or turned about the vertical axis, with
-# an optional shift along the axes the map leaves alone. The formulas then follow from the
-# map, so any edit of the first instance gives the map's image of it again: a mirrored copy's
-# profile is the first's profile mirrored (its vertices in reverse order), not the same one.
+# program's reflection plane, else x = 0 and y = 0), or turned about a vertical axis (see
+# `_TurnAxes`), with an optional shift along the axes the map leaves alone. The formulas then
+# follow from the map, so any edit of the first instance gives the map's image of it again: a
+# mirrored copy's profile is the first's profile mirrored (its vertices in reverse order), not
+# the same one.
 
 WORLD_MAPS = ((1, 1, 1), (-1, 1, 1), (1, -1, 1), (-1, -1, 1))  # axis signs: itself, mirror in x, in y, both
 LOCAL_FLIPS = ((1, 1, 1), (-1, 1, 1), (1, -1, 1), (1, 1, -1), (-1, -1, 1), (-1, 1, -1), (1, -1, -1), (-1, -1, -1))
@@ -400,20 +419,22 @@ class Link:
     turn: Optional[float] = None
     shifted: int = 0  # how many world axes the copy is moved along (unlinked origin cells)
     signs: tuple = (1, 1, 1)  # the world axis signs of a mirrored copy's map
+    centre: Optional[tuple] = None  # (x, y) of the vertical axis a turned copy turns about
 
 
 def links(prog, cells, tol=LINK_TOL):
     """copy part index -> Link, for every part that is an image of an earlier first instance.
 
     `cells`: part index -> (sheet name, its ExtrusionCells), for the aliases of the formulas."""
-    centre = _rotation_centre(prog.symmetry)
+    axes = _TurnAxes(prog)
     planes = _mirror_planes(prog.symmetry)
     out, roots = {}, []
     for i, part in enumerate(prog.parts):
         for m in roots:
-            link = _image(m, prog.parts[m], part, cells[m], cells[i], centre, planes, tol)
+            link = _image(m, prog.parts[m], part, cells[m], cells[i], axes, planes, tol)
             if link is not None:
                 out[i] = link
+                axes.found(link)
                 break
         else:
             roots.append(i)
@@ -427,7 +448,7 @@ def _masters(prog, tol=LINK_TOL):
 
 
 def _rotation_centre(symmetry):
-    """The z axis the copies turn about: the program's rotational axis when vertical, else the origin."""
+    """The object's vertical axis: the program's rotational axis when vertical, else the one through the origin."""
     if symmetry.type == "rotational" and abs(abs(symmetry.vector[2]) - 1.0) < 1e-9:
         return (symmetry.origin[0], symmetry.origin[1])
     return (0.0, 0.0)
@@ -448,14 +469,14 @@ def _close(a, b, tol):
     return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
 
 
-def _image(m, master, copy, mcells, ccells, centre, planes, tol):
+def _image(m, master, copy, mcells, ccells, axes, planes, tol):
     """The Link of `copy` to `master` under the map that moves it least, or None."""
     if master.label != copy.label or len(master.extrusions) != len(copy.extrusions) \
             or any(em.operation != ec.operation for em, ec in zip(master.extrusions, copy.extrusions)):
         return None
     found = [link for link in (_mirrored(m, master, copy, mcells, ccells, signs, planes, tol) for signs in WORLD_MAPS)
              if link is not None]
-    turned = _turned_link(m, master, copy, mcells, ccells, centre, tol)
+    turned = _turned_link(m, master, copy, mcells, ccells, axes, tol)
     if turned is not None:
         found.append(turned)
     return min(found, key=lambda link: link.shifted) if found else None
@@ -605,11 +626,46 @@ def _loop_follows(ml, cl, flip, tol):
     return None
 
 
-def _turned_link(m, master, copy, mcells, ccells, centre, tol):
-    """The Link when every extrusion of `copy` is `master`'s turned about the vertical axis at `centre`."""
+def _turned_link(m, master, copy, mcells, ccells, axes, tol):
+    """The Link when every extrusion of `copy` is `master`'s turned about one of the vertical `axes`."""
     turn = _turn(master, copy, tol)
     if turn is None:
         return None
+    for centre in axes.candidates(master, copy, turn, tol):
+        link = _turned_about(m, master, copy, mcells, ccells, turn, centre, tol)
+        if link is not None:
+            return link
+    return None
+
+
+class _TurnAxes:
+    """The (x, y) of the vertical axes copies may turn about: the object's (`_rotation_centre`), those other
+    copies were found turned about (a star base's casters turn about its spokes' axis), and the vertical line
+    through the plane origin a copy shares with its first instance when its turn is a share of the full circle
+    among its label's parts (a generated star base draws every spoke on a plane through the column axis and
+    turns only its yaw; two parts that only share an origin are no star)."""
+
+    def __init__(self, prog):
+        self.known = [_rotation_centre(prog.symmetry)]
+        self.counts = collections.Counter(p.label for p in prog.parts)
+
+    def candidates(self, master, copy, turn, tol):
+        """The centres to try for `copy` turned by `turn` degrees from `master`, in order."""
+        a, b = master.extrusions[0].plane.origin, copy.extrusions[0].plane.origin
+        share = 360.0 / self.counts[copy.label]
+        if _close(a[0], b[0], tol) and _close(a[1], b[1], tol) and _close(math.remainder(turn, share), 0.0, tol):
+            return self.known + [tuple(round(v, CENTRE_DIGITS) + 0.0 for v in a[:2])]
+        return self.known
+
+    def found(self, link):
+        """Remember the axis a turned copy was found about, for the copies of other labels."""
+        if link.centre is not None and link.centre not in self.known:
+            self.known.append(link.centre)
+
+
+def _turned_about(m, master, copy, mcells, ccells, turn, centre, tol):
+    """The Link when every extrusion of `copy` is `master`'s turned by `turn` degrees about the vertical axis
+    at `centre`."""
     sheet, turn_alias, formulas = mcells[0], "%s_turn" % copy.name, {}
     for em, ec, me, ce in zip(master.extrusions, copy.extrusions, mcells[1], ccells[1]):
         if not _turned(em, ec, turn, centre, tol):
@@ -622,7 +678,7 @@ def _turned_link(m, master, copy, mcells, ccells, centre, tol):
         for key in ("oz", "pitch", "roll"):
             formulas[ce.aliases[key]] = _follow(sheet, me.aliases[key])
         formulas.update({alias: _follow(sheet, *r) for alias, r in rest.items()})
-    return Link(m, formulas, turn)
+    return Link(m, formulas, turn, centre=centre)
 
 
 def _follow(sheet, alias, sign=1, offset=0.0):
@@ -667,15 +723,18 @@ def _turn_formulas(master_sheet, ma, ca, turn_alias, centre, yaw_wraps):
     """copy alias -> formula for the origin x, y and yaw of a turned extrusion."""
     ox, oy, yaw = ("%s.%s" % (master_sheet, ma[k]) for k in ("ox", "oy", "yaw"))
     cos, sin = "cos(%s)" % turn_alias, "sin(%s)" % turn_alias
-    if centre == (0.0, 0.0):
-        x = "=%s * %s - %s * %s" % (ox, cos, oy, sin)
-        y = "=%s * %s + %s * %s" % (ox, sin, oy, cos)
-    else:
-        cx, cy = (number_text(v) for v in centre)
-        x = "=%s + (%s - %s) * %s - (%s - %s) * %s" % (cx, ox, cx, cos, oy, cy, sin)
-        y = "=%s + (%s - %s) * %s + (%s - %s) * %s" % (cy, ox, cx, sin, oy, cy, cos)
+    (cx, dx), (cy, dy) = (_from_centre(ref, c) for ref, c in ((ox, centre[0]), (oy, centre[1])))
+    x = "=%s%s * %s - %s * %s" % (cx, dx, cos, dy, sin)
+    y = "=%s%s * %s + %s * %s" % (cy, dx, sin, dy, cos)
     wrap = " %+d" % (360 * yaw_wraps) if yaw_wraps else ""
     return {ca["ox"]: x, ca["oy"]: y, ca["yaw"]: "=%s + %s%s" % (yaw, turn_alias, wrap)}
+
+
+def _from_centre(ref, c):
+    """("c + " or "", the cell's offset from c): the texts of one coordinate of a turn about c."""
+    if c == 0.0:
+        return "", ref
+    return "%s + " % number_text(c), "(%s %s %s)" % (ref, "-" if c > 0 else "+", number_text(abs(c)))
 
 
 def _linked(cells, link, copy, master):

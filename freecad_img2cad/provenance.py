@@ -9,8 +9,9 @@ proxy as ``freecad_img2cad.provenance.Provenance``: never rename either.
 import json
 
 FORMAT = "img2cad-provenance"
-FORMAT_VERSION = 3  # 2: Bindings also names each part's objects ("parts"), so deletions can be told apart;
-# 3: and each sketch's named constraints ("sketches"), so Sketcher edits reach the cells
+FORMAT_VERSION = 4  # 2: Bindings also names each part's objects ("parts"), so deletions can be told apart;
+# 3: and each sketch's named constraints ("sketches"), so Sketcher edits reach the cells;
+# 4: and the rectangle corner cells that follow another ("rectangles"), so a number typed there reaches it
 GROUP = "Img2CAD"
 
 _PROPERTIES = (
@@ -76,5 +77,7 @@ def bindings(obj):
     """The decoded Bindings property: {"model_sheet": name, "scale": alias, "cells": [[sheet, alias,
     address, paths]...], "parts": [{"container", "sheet", "bodies": [names], "features": [[name,
     extrusion index]...]} per program part] (version 2 on), "sketches": {sketch name: [[constraint
-    name, expression, ["Sheet.alias" an edit moves, its own cell first]]...]} (version 3 on)}."""
+    name, expression, ["Sheet.alias" an edit moves, its own cell first]]...]} (version 3 on), "rectangles":
+    [[sheet, follower alias, corner alias, formula as built, copy]...] (version 4 on, see
+    parameters.rectangle_followers)}."""
     return json.loads(obj.Bindings)

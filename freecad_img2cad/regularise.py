@@ -264,11 +264,13 @@ def _images(prog, planned, i, link):
 
 def _round_turn(prog, i, link):
     """The link's turn, moved to the nearest multiple of 360 / (parts of the label) when that moves
-    the copy's farthest corner less than COPY_SHARE (the parts are of unit size here)."""
+    the copy's corner farthest from its turn axis less than COPY_SHARE (the parts are of unit size here)."""
     count = sum(p.label == prog.parts[i].label for p in prog.parts)
     step = 360.0 / count
     nearest = round(link.turn / step) * step
-    reach = max(math.hypot(c[0], c[1]) for e in prog.parts[i].extrusions for c in program.extrusion_corners(e))
+    cx, cy = link.centre
+    reach = max(math.hypot(c[0] - cx, c[1] - cy)
+                for e in prog.parts[i].extrusions for c in program.extrusion_corners(e))
     return nearest if math.radians(abs(nearest - link.turn)) * reach <= COPY_SHARE else link.turn
 
 

@@ -10,6 +10,11 @@
   (its expression cleared, or its value changed) is written back to the cells it is bound to, and
   bound again; when one of those cells is a formula (a copy's, a contact's, a named dimension's),
   the constraint is bound again unchanged and a message names the cell to edit instead.
+- Before a recompute, a number typed into a rectangle's corner cell that follows another corner cell
+  (which no sketch reads) is written into that cell, and the typed cell follows it again; when that
+  cell is a formula, the typed cell gets its formula back and a message names the cell to edit.
+- Either write-back is one undo step of cell values only: the bindings it restores stay, so an Undo
+  of it gives back the model as it was before the user's edit, and nothing is taken a second time.
 
 Imports nothing heavy: FreeCAD loads it at start-up.
 """
@@ -24,7 +29,8 @@ from . import parameters, provenance
 
 REFERENCE = re.compile(r"\b(Params_[A-Za-z0-9_]+)\.([A-Za-z_][A-Za-z0-9_]*)")
 MAX_CELLS = 6  # cells named in one message
-SKETCH_EDIT = "Img2CAD: Sketcher edit to cells"  # the undo step of a write-back
+SKETCH_EDIT = "Img2CAD: Sketcher edit to cells"  # the undo step of a Sketcher write-back
+CORNER_EDIT = "Img2CAD: corner typed into its rectangle"  # the undo step of a typed corner's write-back
 VALUE_RTOL = 1e-9  # a constraint this close (relative) to what its cells give was not edited
 
 
@@ -46,11 +52,12 @@ class ModelWatcher:
         if doc.Transacting or doc.Restoring:
             return
         for record in provenance.records(doc):
-            try:
-                take_sketch_edits(record)
-            except Exception as e:  # whatever the document holds, the recompute goes on
-                FreeCAD.Console.PrintError("Img2CAD: the Sketcher edits of %s were not written to its cells: %s\n"
-                                           % (record.Label, e))
+            for take in (take_typed_corners, take_sketch_edits):
+                try:
+                    take(record)
+                except Exception as e:  # whatever the document holds, the recompute goes on
+                    FreeCAD.Console.PrintError("Img2CAD: the edits of %s were not written to its cells: %s\n"
+                                               % (record.Label, e))
 
     def slotRecomputedDocument(self, doc):
         sheets = {s for d, s in self.recomputed if d == doc.Name}
@@ -198,9 +205,9 @@ class _Edit:
 
 
 def take_sketch_edits(record):
-    """Write the Sketcher edits of the model's touched sketches back to their cells, as one undo step:
-    every cell an edit moves (plain numbers only) moves by the difference, summed over the edits, each
-    read from the cells as they were; then each constraint is bound again. Differences of a constraint
+    """Write the Sketcher edits of the model's touched sketches back to their cells: each constraint is bound
+    again, then every cell an edit moves (plain numbers only) moves by the difference, summed over the edits,
+    each read from the cells as they were (one undo step, see `_write_step`). Differences of a constraint
     that kept its expression count only while no cell edit waits for this recompute."""
     touched = list(_touched_sketches(record))
     if not touched:
@@ -211,21 +218,16 @@ def take_sketch_edits(record):
     if not edits:
         return
     doc = record.Document
-    own = bool(doc.UndoMode) and not doc.HasPendingTransaction
-    if own:
-        doc.openTransaction(SKETCH_EDIT)
-    try:
-        moves = {}  # "Sheet.alias" -> difference to add
-        for edit in edits:
-            _add_moves(record, edit, moves)
-            edit.sketch.setExpression(".Constraints." + edit.name, edit.expression)
-        for reference, difference in moves.items():
-            sheet_name, alias = reference.split(".", 1)
-            sheet = doc.getObject(sheet_name)
-            sheet.set(alias, parameters.number_text(_value(sheet, alias) + difference))
-    finally:
-        if own:
-            doc.commitTransaction()
+    moves = {}  # "Sheet.alias" -> difference to add
+    for edit in edits:
+        _add_moves(record, edit, moves)
+        edit.sketch.setExpression(".Constraints." + edit.name, edit.expression)
+    writes = []
+    for reference, difference in moves.items():
+        sheet_name, alias = reference.split(".", 1)
+        sheet = doc.getObject(sheet_name)
+        writes.append((sheet, alias, _value(sheet, alias) + difference))
+    _write_step(doc, SKETCH_EDIT, writes)
 
 
 def _touched_sketches(record):
@@ -292,7 +294,7 @@ def _slope(edit, own):
 
 
 def _not_an_input(record, sheet, alias):
-    """Why a Sketcher edit cannot write the cell, naming it and the input cells to edit instead
+    """Why an edit cannot be written into the cell, naming it and the input cells to edit instead
     (where its formula leads); '' for a plain number."""
     if sheet is None or sheet.TypeId != "Spreadsheet::Sheet" or not sheet.getCellFromAlias(alias):
         return "its cell %s is gone" % alias
@@ -346,7 +348,82 @@ def refuse(message):
         QtCore.QTimer.singleShot(0, lambda: QtGui.QMessageBox.warning(FreeCADGui.getMainWindow(), "Img2CAD", message))
 
 
+# ----------------------------------------------------------------------------- typed corners
+
+
+def take_typed_corners(record):
+    """Take a number typed into a rectangle's corner cell that follows another (`parameters.rectangle_followers`)
+    as the user meant it, moving that side: no sketch reads the cell, so the number would only be ignored (and
+    the model stop reading back). The number goes into the corner cell it follows (one undo step, see
+    `_write_step`) and the cell follows that again; when that corner cell is a formula, the typed cell gets its
+    formula back and a message names the cell to edit. In a copy the corner's formula is its link to the first
+    instance, which the number unlinks, as a number typed into any cell of a copy does."""
+    doc, now = record.Document, _as_now(record)
+    writes = []
+    for sheet_name, follower, corner, formula, copy in _bindings(record).get("rectangles", ()):
+        sheet = doc.getObject(sheet_name)
+        if sheet is not None and sheet.TypeId == "Spreadsheet::Sheet" and "Touched" in sheet.State:
+            follower, corner = (now("%s.%s" % (sheet_name, a)).split(".", 1)[1] for a in (follower, corner))
+            write = _typed_corner(record, sheet, follower, corner, now(formula), copy)
+            writes += [write] if write else []
+    _write_step(doc, CORNER_EDIT, writes)
+
+
+def _typed_corner(record, sheet, follower, corner, formula, copy):
+    """(sheet, corner alias, number) to write when a number was typed into cell `follower`, which follows
+    `corner` (aliases as they are now; `formula` its formula as built); None when nothing was typed there
+    or it cannot be taken."""
+    content = sheet.getContents(follower) if sheet.getCellFromAlias(follower) else ""
+    number = _number(content.lstrip("="))  # FreeCAD stores "1 cm" as "=1cm"
+    if not content or (content.startswith("=") and number is None):
+        return None  # a formula: the built one, or the user's own
+    why = "%s is no number" % content if number is None else _corner_taken(record, sheet, corner, copy)
+    if why:
+        sheet.set(follower, formula)
+        refuse("Img2CAD: what was typed into %s.%s is undone: that cell stands for its rectangle's corner %s, "
+               "and %s" % (sheet.Name, follower, corner, why))
+        return None
+    sheet.set(follower, "=%s.%s" % (sheet.Name, corner))
+    FreeCAD.Console.PrintMessage("Img2CAD: %s.%s = %g written to its rectangle's corner %s\n"
+                                 % (sheet.Name, follower, number, corner))
+    return sheet, corner, number
+
+
+def _corner_taken(record, sheet, corner, copy):
+    """Why a typed number cannot go into the corner cell, or '' (a copy's formula is its link, see above)."""
+    if copy and sheet.getCellFromAlias(corner) and sheet.getContents(corner).startswith("="):
+        return ""
+    return _not_an_input(record, sheet, corner)
+
+
+def _number(content):
+    """The number a cell's typed content reads (mm for a length), or None for text or a formula of cells."""
+    try:
+        return float(FreeCAD.Units.Quantity(content).Value)
+    except (ValueError, RuntimeError):
+        return None
+
+
 # ----------------------------------------------------------------------------- helpers
+
+
+def _write_step(doc, name, writes):
+    """Write the (sheet, alias, number) `writes` as one undo step `name` (or into the transaction already open).
+    What the caller bound again before (an expression, a formula) stays out of the step, as no transaction
+    was open: an Undo of the step puts the old numbers back under those bindings, which is the model as it was
+    before the user's edit, and leaves the watcher nothing to take again. (FreeCAD 0.20 cannot add the step to
+    the user's own: that is committed before the recompute; the user's step, undone after it, changes nothing.)"""
+    if not writes:
+        return
+    own = bool(doc.UndoMode) and not doc.HasPendingTransaction
+    if own:
+        doc.openTransaction(name)
+    try:
+        for sheet, alias, value in writes:
+            sheet.set(alias, parameters.number_text(value))
+    finally:
+        if own:
+            doc.commitTransaction()
 
 
 def _value(sheet, alias):

@@ -7,6 +7,7 @@ import re
 import pytest
 
 from freecad_img2cad import attachments, parameters, program
+from generated_forms import COLUMN, office_chair
 from test_attachments import boxes, moved, touching
 
 EXAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
@@ -82,6 +83,19 @@ def test_spoke_length_reaches_all_five_spokes_out_and_keeps_the_casters_at_their
         assert math.hypot(*caster.extrusions[0].plane.origin[:2]) == pytest.approx(230, abs=1e-9)  # 20 in from the tip
     assert boxes(after)["spoke_0"].lo[1] == pytest.approx(-250)
     assert touching(prog) <= touching(after)  # the casters still carry the spokes
+
+
+def test_a_generated_star_base_gets_spoke_length_and_every_caster_stays_at_its_tip():
+    prog = office_chair()  # every spoke and caster on a plane through the column axis, as the generator draws them
+    plan = parameters.plan(prog, contacts=attachments.derive(prog))
+    assert {d.name: d.value for d in plan.named}["spoke_length"] == 330
+    after = moved(prog, plan, {"Params_model.spoke_length": 250})
+    for k in range(5):
+        spoke, caster = after.part("spoke", k), after.part("caster", k)
+        assert [c.end[0] for c in spoke.extrusions[0].profile.outer.curves[:2]] == [250, 250]
+        wheel = caster.extrusions[0].plane.to_world(caster.extrusions[0].profile.outer.curves[0].center)
+        assert math.hypot(wheel[0] - COLUMN[0], wheel[1] - COLUMN[1]) == pytest.approx(230, abs=1e-9)
+    assert touching(prog) <= touching(after)
 
 
 def noisy_chair():

@@ -10,6 +10,7 @@ import pytest
 from freecad_img2cad import parameters, program
 
 from conftest import EXAMPLES
+from generated_forms import COLUMN, office_chair
 
 
 def rect(x0, y0, x1, y1):
@@ -266,13 +267,44 @@ def test_a_yaw_change_without_the_matching_origin_is_no_link():
     assert f["leg_1_e0_yaw"] is None and f["leg_1_e0_ox"] is None  # no image of leg_0: its own numbers
 
 
+def links_of(prog):
+    plan = parameters.plan(prog)
+    return plan, parameters.links(prog, {i: (p.sheet, p.extrusions) for i, p in enumerate(plan.parts)})
+
+
+def assert_formulas_give_the_program(plan):
+    for k, p in enumerate(plan.parts):
+        for c in p.cells:
+            if c.formula:
+                assert evaluate(plan, c.formula, k) == pytest.approx(c.value, abs=1e-6), c.alias
+
+
+def test_spokes_drawn_on_one_plane_origin_turn_about_its_vertical_line():
+    prog = office_chair()  # every spoke and caster on a plane through the column axis at (0, -39)
+    plan, found = links_of(prog)
+    names = [p.name for p in prog.parts]
+    for label in ("spoke", "caster"):
+        for k in range(1, 5):
+            link = found[names.index("%s_%d" % (label, k))]
+            assert (link.master, link.turn % 360, link.centre) == (names.index(label + "_0"), pytest.approx(72 * k),
+                                                                   COLUMN)
+    assert "(Params_spoke_0.spoke_0_e0_oy + 39) * sin(spoke_1_turn)" in formulas(plan, "spoke_1")["spoke_1_e0_ox"]
+    assert_formulas_give_the_program(plan)
+
+
+def test_copies_turn_about_the_axis_other_copies_were_found_turned_about():
+    chair = program.load(os.path.join(EXAMPLES, "office_chair" + program.SUFFIX))
+    moved = program.transformed(chair, translation=COLUMN + (0.0,))  # the casters' origins turned about the column
+    plan, found = links_of(moved)
+    casters = [i for i, p in enumerate(moved.parts) if p.label == "caster"]
+    assert [found[i].centre for i in casters[1:]] == [COLUMN] * 4
+    assert_formulas_give_the_program(plan)
+
+
 def test_examples_link_their_repeated_parts():
     for prog in example_programs():
         plan = parameters.plan(prog)
-        for p, prog_part in zip(plan.parts, prog.parts):
-            for c in p.cells:
-                if c.formula:  # every planned formula reproduces the program's own value
-                    assert evaluate(plan, c.formula, plan.parts.index(p)) == pytest.approx(c.value, abs=1e-6)
+        assert_formulas_give_the_program(plan)
         names = {p.part: p for p in plan.parts}
         if "spoke_4" in names:
             assert names["spoke_4"].master == "spoke_0"

@@ -1,6 +1,7 @@
 """The model watcher under freecadcmd (Init.py registers it): what a user reads in the report
-view after a cell edit breaks the model, instead of FreeCAD's bare "Recompute failed!"; and
-Sketcher edits of named constraints written back to their cells, or refused naming the cell."""
+view after a cell edit breaks the model, instead of FreeCAD's bare "Recompute failed!"; Sketcher
+edits of named constraints and numbers typed into a rectangle's following corner cells written
+back to the cells they stand for, or refused naming the cell; and one Undo taking either back."""
 
 import json
 import unittest
@@ -129,6 +130,23 @@ class SketcherEdits(FreeCADCase):
         self.assertEqual(self.cell("stretcher_0", "stretcher_0_e0_l0_c1_x"), 10)
         self.assertEqual(sketch.getDatum("stretcher_0_e0_l0_width").Value, 20)
 
+    def test_one_undo_puts_back_the_cells_the_expression_and_the_shape(self):
+        before = self.box("stretcher_0")
+        name = ".Constraints.stretcher_0_e0_l0_width"
+        self.doc.UndoMode = 1
+        sketch = self.edit("stretcher_0", "stretcher_0_e0_l0_width", 30.0, undo_step="Modify sketch constraints")
+        built = dict(sketch.ExpressionEngine)[name]
+        self.doc.undo()  # the write-back only: the user's step stays on the stack
+        self.assertEqual(dict(sketch.ExpressionEngine).get(name), built, "still bound to its cells")
+        for _ in range(2):  # and nothing is taken again
+            self.doc.recompute()
+            self.assertEqual(self.cell("stretcher_0", "stretcher_0_e0_l0_c1_x"), 10)
+            self.assertEqual(sketch.getDatum("stretcher_0_e0_l0_width").Value, 20)
+            self.assertSameBox(self.box("stretcher_0"), before, 1e-9)
+            self.assertFeaturesValid(self.model)
+        self.assertEqual(self.doc.UndoNames, ["Modify sketch constraints"])
+        self.assertEqual(self.messages, [])
+
     def test_the_corner_moves_the_whole_rectangle_and_a_bound_value_counts_as_an_edit(self):
         self.edit("stretcher_0", "stretcher_0_e0_l0_c3_x", -5.0)
         self.assertEqual((self.cell("stretcher_0", "stretcher_0_e0_l0_c3_x"),
@@ -190,6 +208,89 @@ class SketcherEdits(FreeCADCase):
         del bindings["sketches"]  # a model built before sketches were named
         record.Bindings = json.dumps(bindings)
         self.doc.recompute()
+        self.assertEqual(self.messages, [])
+
+
+class TypedCorners(FreeCADCase):
+    """A number typed into a rectangle's corner cell that follows another corner cell (no sketch reads it)."""
+
+    def setUp(self):
+        FreeCADCase.setUp(self)
+        self.messages = []
+        self.saved = watcher.report
+        watcher.report = self.messages.append
+        self.model = self.build(load_example("chair"))
+
+    def tearDown(self):
+        watcher.report = self.saved
+        FreeCADCase.tearDown(self)
+
+    def type(self, part, alias, number, undo_step=None):
+        """Type `number` into a cell (in the undo step `undo_step`, as the spreadsheet view does), recompute."""
+        if undo_step:
+            self.doc.openTransaction(undo_step)
+        self.model.sheets[part].set(alias, str(number))
+        if undo_step:
+            self.doc.commitTransaction()
+        self.doc.recompute()
+        self.assertFeaturesValid(self.model)
+
+    def contents(self, part, alias):
+        return self.model.sheets[part].getContents(alias)
+
+    def box(self, part):
+        return builder.placed_shape(self.model.part_bodies[part][0]).BoundBox
+
+    def outline(self, part, instance):
+        outer = readback.read_program(self.doc).part(part, instance).extrusions[0].profile.outer
+        return [c.end for c in outer.curves]
+
+    def test_the_number_moves_the_corner_it_follows_and_the_cell_follows_it_again(self):
+        before = self.box("stretcher_0")
+        self.type("stretcher_0", "stretcher_0_e0_l0_c0_x", "2 cm")  # follows c1_x, the far corner
+        self.assertEqual(self.model.sheets["stretcher_0"].get("stretcher_0_e0_l0_c1_x"), 20)
+        self.assertEqual(self.contents("stretcher_0", "stretcher_0_e0_l0_c0_x"), "=stretcher_0_e0_l0_c1_x")
+        after, mirror = self.box("stretcher_0"), self.box("stretcher_1")
+        self.assertAlmostEqual(after.XLength - before.XLength, 10, delta=1e-9)
+        self.assertAlmostEqual(mirror.XMin, -after.XMax, delta=1e-9)
+        self.assertEqual(self.outline("stretcher", 0), [(20, 140), (20, 165), (-10, 165), (-10, 140)])
+        self.assertEqual(self.messages, [])
+
+    def test_one_undo_takes_the_number_back_and_nothing_is_taken_again(self):
+        before = self.box("stretcher_0")
+        self.doc.UndoMode = 1
+        self.type("stretcher_0", "stretcher_0_e0_l0_c2_y", 175, undo_step="Edit cell")  # follows c1_y, the top
+        self.assertEqual(self.doc.UndoNames, [watcher.CORNER_EDIT, "Edit cell"])
+        self.doc.undo()
+        for _ in range(2):
+            self.doc.recompute()
+            self.assertEqual(self.model.sheets["stretcher_0"].get("stretcher_0_e0_l0_c1_y"), 165)
+            self.assertEqual(self.contents("stretcher_0", "stretcher_0_e0_l0_c2_y"), "=stretcher_0_e0_l0_c1_y")
+            self.assertSameBox(self.box("stretcher_0"), before, 1e-9)
+        self.assertEqual(self.doc.UndoNames, ["Edit cell"])
+
+    def test_a_corner_that_is_a_formula_refuses_naming_the_cell_to_edit(self):
+        before = self.box("leg_0")
+        self.type("leg_0", "leg_0_e0_l0_c0_x", 50)
+        self.assertEqual(self.messages, [
+            "Img2CAD: what was typed into Params_leg_0.leg_0_e0_l0_c0_x is undone: that cell stands for its "
+            "rectangle's corner leg_0_e0_l0_c1_x, and leg_0_e0_l0_c1_x follows leg_section (formula "
+            "=0.5 * Params_model.leg_section): edit Params_model.leg_section instead"])
+        self.assertEqual(self.contents("leg_0", "leg_0_e0_l0_c0_x"), "=leg_0_e0_l0_c1_x")
+        self.assertSameBox(self.box("leg_0"), before, 1e-9)
+        self.outline("leg", 0)  # reads back
+        self.type("stretcher_0", "stretcher_0_e0_l0_c0_x", "wide")
+        self.assertIn("stretcher_0_e0_l0_c1_x, and wide is no number", self.messages[-1])
+        self.assertEqual(self.contents("stretcher_0", "stretcher_0_e0_l0_c0_x"), "=stretcher_0_e0_l0_c1_x")
+
+    def test_in_a_copy_the_number_unlinks_the_corner_it_follows(self):
+        master, before = self.box("stretcher_0"), self.box("stretcher_1")
+        self.type("stretcher_1", "stretcher_1_e0_l0_c0_x", 15)  # follows c1_x, a formula of stretcher_0's cells
+        self.assertEqual(self.contents("stretcher_1", "stretcher_1_e0_l0_c1_x"), "15")
+        self.assertEqual(self.contents("stretcher_1", "stretcher_1_e0_l0_c0_x"), "=stretcher_1_e0_l0_c1_x")
+        self.assertSameBox(self.box("stretcher_0"), master, 1e-9)
+        self.assertAlmostEqual(self.box("stretcher_1").XLength - before.XLength, 5, delta=1e-9)
+        self.assertEqual(self.outline("stretcher", 1)[:2], [(15, 140), (15, 165)])
         self.assertEqual(self.messages, [])
 
 
