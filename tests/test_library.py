@@ -134,3 +134,21 @@ def test_a_library_larger_than_one_chunk_ranks_by_each_silhouettes_own_iou():
     expected = inter / np.maximum(union, 1)
     assert np.allclose(bank.ious(packed, photo), expected)
     assert np.allclose(bank.ious(packed, photo, bank.counts(packed)), expected)
+
+
+def test_a_library_is_built_from_the_finished_samples_of_a_dataset_still_being_made_in_shards(tmp_path):
+    """Shard 1 of 2 done, no manifest yet: `--finished` takes the samples made so far."""
+    root = str(tmp_path / "chair")
+    assert run_cli(["data", "generate", "--category", "chair", "-n", "4", "--seed", "5", "--views", "1",
+                    "--size", "64", "--styles", "training", "--shard", "1/2", "--out", root]) == 0
+    with pytest.raises(dataset.DatasetError, match="manifest"):
+        dataset.records(root)
+    finished = dataset.records(root, finished=True)
+    assert [r.id for r in finished] == [dataset.sample_id("chair", 5, i) for i in (0, 2)]
+    assert [r.split for r in finished] == [dataset.split_of(r.id) for r in finished]
+    out = str(tmp_path / "lib.npz")
+    assert run_cli(["library", "build", "--data", root, "--split", "all", "--out", out]) == 1
+    assert run_cli(["library", "build", "--data", root, "--split", "all", "--finished", "--out", out]) == 0
+    built = library.load(out)
+    assert built.ids == [r.id for r in finished]
+    assert built.meta["command"].endswith("--finished")

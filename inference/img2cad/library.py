@@ -193,7 +193,7 @@ def main(args):
     records = []
     try:
         for root in args.data:
-            records.extend(dataset.records(root, "train" if args.split == "train" else None))
+            records.extend(dataset.records(root, "train" if args.split == "train" else None, args.finished))
     except dataset.DatasetError as e:
         print("error: %s" % e, file=sys.stderr)
         return 1
@@ -209,7 +209,8 @@ def main(args):
         print("\nerror: %s" % e, file=sys.stderr)
         return 1
     out = args.out or shipped_path(categories[0])
-    lib.meta["command"] = "img2cad library build " + " ".join("--data %s" % d for d in args.data) + " --split %s" % args.split
+    lib.meta["command"] = ("img2cad library build " + " ".join("--data %s" % d for d in args.data)
+                           + " --split %s" % args.split + (" --finished" if args.finished else ""))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     lib.save(out)
     print("\n%s: %d %s programs (%s)" % (out, len(lib), categories[0], ", ".join(lib.meta["styles"])), file=sys.stderr)
@@ -223,6 +224,8 @@ def add_parser(sub):
     b.add_argument("--data", action="append", required=True, metavar="DIR", help="a generated dataset (repeatable)")
     b.add_argument("--split", default="train", choices=("train", "all"),
                    help="objects to take: the train split (default) or all of a dataset made only for the library")
+    b.add_argument("--finished", action="store_true",
+                   help="take the finished samples of datasets still being made in shards (no manifest yet)")
     b.add_argument("--out", default=None, metavar="FILE", help="default: the shipped weights/library-<category>.npz")
     b.add_argument("--threads", type=int, default=None)
     p.set_defaults(run=main)

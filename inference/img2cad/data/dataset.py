@@ -254,15 +254,15 @@ def is_heldout(record):
     return record.style in HELDOUT_STYLES.get(record.category, ())
 
 
-def records(root, split=None):
-    """The Records of a generated dataset (from its manifest), optionally one split only."""
-    data = read_json(os.path.join(root, MANIFEST_FILE))
-    if data.get("format") != FORMAT:
-        raise DatasetError(os.path.join(root, MANIFEST_FILE), "not an img2cad dataset manifest")
+def records(root, split=None, finished=False):
+    """The Records of a generated dataset (from its manifest), optionally one split only.
+
+    `finished`: a dataset still being made in shards has no manifest yet; take its finished
+    samples instead (each in the split its id gives, as the manifest will say)."""
     if split is not None and split not in dict(SPLITS):
         raise DatasetError(root, "unknown split %r (expected one of: %s)" % (split, ", ".join(dict(SPLITS))))
     out = []
-    for s in data["samples"]:
+    for s in _finished_samples(root) if finished else _manifest_samples(root):
         if split is not None and s["split"] != split:
             continue
         folder = os.path.join(root, s["id"])
@@ -274,3 +274,18 @@ def records(root, split=None):
             tuple(os.path.join(folder, v["mask"]) for v in s["views"]),
             tuple(os.path.join(folder, v["camera"]) for v in s["views"])))
     return out
+
+
+def _manifest_samples(root):
+    data = read_json(os.path.join(root, MANIFEST_FILE))
+    if data.get("format") != FORMAT:
+        raise DatasetError(os.path.join(root, MANIFEST_FILE), "not an img2cad dataset manifest")
+    return data["samples"]
+
+
+def _finished_samples(root):
+    """Sample summaries of the complete sample folders under `root` (by id), with their splits."""
+    read_json(os.path.join(root, CONFIG_FILE))  # a generated dataset, or a DatasetError naming the file
+    names = sorted(n for n in os.listdir(root) if not n.startswith(".") and os.path.isdir(os.path.join(root, n)))
+    done = (finished_sample(root, n) for n in names)
+    return [dict(s, split=split_of(s["id"])) for s in done if s is not None]
