@@ -72,8 +72,8 @@ class Reports(FreeCADCase):
         self.assertEqual(self.messages, [])
 
 
-class SketcherEdits(FreeCADCase):
-    """What the datum dialog does to an expression-bound constraint: the expression cleared, a new value."""
+class ChairWithReports(FreeCADCase):
+    """The chair example built, with the watcher's reports collected in self.messages."""
 
     def setUp(self):
         FreeCADCase.setUp(self)
@@ -85,6 +85,10 @@ class SketcherEdits(FreeCADCase):
     def tearDown(self):
         watcher.report = self.saved
         FreeCADCase.tearDown(self)
+
+
+class SketcherEdits(ChairWithReports):
+    """What the datum dialog does to an expression-bound constraint: the expression cleared, a new value."""
 
     def edit(self, part, name, value, unit="mm", clear=True, undo_step=None):
         """Clear the constraint's expression (unless not `clear`), give it `value` (in the undo step
@@ -211,19 +215,8 @@ class SketcherEdits(FreeCADCase):
         self.assertEqual(self.messages, [])
 
 
-class TypedCorners(FreeCADCase):
+class TypedCorners(ChairWithReports):
     """A number typed into a rectangle's corner cell that follows another corner cell (no sketch reads it)."""
-
-    def setUp(self):
-        FreeCADCase.setUp(self)
-        self.messages = []
-        self.saved = watcher.report
-        watcher.report = self.messages.append
-        self.model = self.build(load_example("chair"))
-
-    def tearDown(self):
-        watcher.report = self.saved
-        FreeCADCase.tearDown(self)
 
     def type(self, part, alias, number, undo_step=None):
         """Type `number` into a cell (in the undo step `undo_step`, as the spreadsheet view does), recompute."""
