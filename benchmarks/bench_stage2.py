@@ -41,7 +41,7 @@ def timed(fn):
 def sampler_only(assembler, image, struct, steps, guided):
     """What Assembler.sample runs before decoding: the batch, the guide and flow.sample."""
     template = encoding.template(struct, assembler.category)
-    batch = examples.collate([template], None, [examples.square_image(image, assembler.size)])
+    batch = examples.collate([template], None, assembler.inputs.of_photos([image]))
 
     def run():
         guide = guidance.Guide(struct, template, assembler.standardiser) if guided and struct.symmetry != "none" else None

@@ -5,6 +5,7 @@ import os
 import numpy as np
 
 from img2cad import cli
+from img2cad.data import dataset
 
 
 def run_cli(argv):
@@ -18,6 +19,19 @@ def generate_dataset(root, category, n, seed=0, views=1, size=64):
     assert run_cli(["data", "generate", "--category", category, "-n", str(n), "--out", root, "--seed", str(seed),
                     "--views", str(views), "--size", str(size)]) == 0
     return root
+
+
+def mark_heldout(root, count):
+    """Give the first `count` train samples of a dataset a held-out style in its manifest."""
+    path = root + "/" + dataset.MANIFEST_FILE
+    manifest = dataset.read_json(path)
+    train_samples = [s for s in manifest["samples"] if s["split"] == "train"]
+    for s in train_samples[:count]:
+        s["style"] = dataset.HELDOUT_STYLES[s["category"]][0]
+    for s in train_samples[count:]:
+        if s["style"] in dataset.HELDOUT_STYLES[s["category"]]:
+            s["style"] = "kept"
+    dataset.write_json(path, manifest)
 
 
 def assert_same_data(root_a, root_b, files_a, files_b):

@@ -21,7 +21,9 @@ ASSEMBLER = ["--category", "table", "--variant", "nosem-regression", "--batch", 
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    return generate_dataset(str(tmp_path_factory.mktemp("ddp-data") / "table"), "table", 6, views=2)
+    # 10 tables: with the held-out styles left out of training, the train split still fills a batch
+    # of 4, so both ranks get equal shares and the two-process loss is the one-process loss
+    return generate_dataset(str(tmp_path_factory.mktemp("ddp-data") / "table"), "table", 10, views=2)
 
 
 def torchrun(argv, processes=2):

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-from cli_runner import generate_dataset
 from cli_runner import run_cli as run
 from freecad_img2cad import structure
 from img2cad.data import dataset
@@ -19,43 +18,17 @@ TINY = ["--width", "32", "--layers", "1", "--ffn", "32", "--batch", "4"]
 FEATURES = ["--encoder", "efficientnet-lite0"]
 
 
-def mark_heldout(root, count):
-    """Give the first `count` train samples of a dataset a held-out style in its manifest."""
-    path = root + "/" + dataset.MANIFEST_FILE
-    manifest = dataset.read_json(path)
-    train_samples = [s for s in manifest["samples"] if s["split"] == "train"]
-    for s in train_samples[:count]:
-        s["style"] = dataset.HELDOUT_STYLES[s["category"]][0]
-    for s in train_samples[count:]:
-        if s["style"] in dataset.HELDOUT_STYLES[s["category"]]:
-            s["style"] = "kept"
-    dataset.write_json(path, manifest)
-
-
 @pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    """Two tiny datasets with their feature cache; two train chairs and one table of a held-out style."""
-    torch.set_num_threads(1)
-    root = tmp_path_factory.mktemp("stage1-features")
-    for category in ("chair", "table"):
-        folder = generate_dataset(str(root / "data" / category), category, 8, seed=3)
-        assert run(["data", "features", "--data", folder]) == 0
-    mark_heldout(str(root / "data" / "chair"), 2)
-    mark_heldout(str(root / "data" / "table"), 1)
-    return root
-
-
-@pytest.fixture(scope="module")
-def trained(data):
+def trained(feature_data):
     """Weights of the features kind, trained while the encoder raises if anything builds or runs it."""
-    out = data / "run"
+    out = feature_data / "run"
     with pytest.MonkeyPatch.context() as patch:
         def never(*args, **kwargs):
             raise AssertionError("training ran the frozen encoder")
 
         patch.setattr(efficientnet.Encoder, "__init__", never)
         patch.setattr(efficientnet.Encoder, "_forward", never)
-        assert run(["train", "structure", "--data", str(data / "data"), "--out", str(out), "--steps", "6",
+        assert run(["train", "structure", "--data", str(feature_data / "data"), "--out", str(out), "--steps", "6",
                     "--eval-every", "3"] + FEATURES + TINY) == 0
     return out
 
@@ -69,8 +42,8 @@ def test_training_reads_the_cache_and_records_how(trained):
     assert record["heldout_styles_excluded"]["chair"] == list(dataset.HELDOUT_STYLES["chair"])
 
 
-def test_held_out_styles_never_reach_training(data, capfd):
-    roots = train.dataset_roots([str(data / "data")])
+def test_held_out_styles_never_reach_training(feature_data, capfd):
+    roots = train.dataset_roots([str(feature_data / "data")])
     vocab, image = tokens.Vocabulary(), dataset.Record.image
     everything = train.load_examples(roots, "train", vocab, image)
     kept = train.load_examples(roots, "train", vocab, image, styles="training")
@@ -78,12 +51,12 @@ def test_held_out_styles_never_reach_training(data, capfd):
     assert len(held.ids) == 3 and all(dataset.is_heldout(r) for r, _ in held.records)
     assert not any(dataset.is_heldout(r) for r, _ in kept.records)
     assert len(kept.ids) + len(held.ids) == len(everything.ids)
-    assert run(["train", "structure", "--data", str(data / "data"), "--out", str(data / "cnn"), "--steps", "1",
-                "--size", "32"] + TINY) == 0
+    assert run(["train", "structure", "--data", str(feature_data / "data"), "--out", str(feature_data / "cnn"),
+                "--steps", "1", "--size", "32"] + TINY) == 0
     assert "data: %d train examples" % len(kept.ids) in capfd.readouterr().err
 
 
-def test_weights_round_trip_and_predict_from_a_photo(data, trained):
+def test_weights_round_trip_and_predict_from_a_photo(feature_data, trained):
     path = str(trained / "structure-builtin.safetensors")
     model, _, _, _ = predictor.load_model(path)
     assert model.cfg.encoder == "efficientnet-lite0"
@@ -94,7 +67,7 @@ def test_weights_round_trip_and_predict_from_a_photo(data, trained):
     [one] = pred.predict(photo, "table")
     assert one.structure.category == "table"
     assert structure.parse(structure.to_text(one.structure)) == one.structure
-    record = dataset.records(str(data / "data" / "chair"), "train")[0]
+    record = dataset.records(str(feature_data / "data" / "chair"), "train")[0]
     batched = pred.predict_batch([photo, record.image(0)], ["table", "chair"])  # what `evaluate structure` calls
     assert [p.structure.category for p in batched] == ["table", "chair"]
     # a dataset view through the predictor gives the maps training read from its cache
@@ -103,9 +76,9 @@ def test_weights_round_trip_and_predict_from_a_photo(data, trained):
     assert torch.allclose(maps.s32[0], torch.from_numpy(cached["s32"]).float(), atol=2e-2)
 
 
-def test_a_cpu_budget_stops_the_run_and_is_recorded(data, capfd):
-    out = data / "budget"
-    assert run(["train", "structure", "--data", str(data / "data"), "--out", str(out), "--steps", "100000",
+def test_a_cpu_budget_stops_the_run_and_is_recorded(feature_data, capfd):
+    out = feature_data / "budget"
+    assert run(["train", "structure", "--data", str(feature_data / "data"), "--out", str(out), "--steps", "100000",
                 "--cpu-seconds", "0.5"] + FEATURES + TINY) == 0
     err = capfd.readouterr().err
     assert "of training steps (the budget)" in err
@@ -114,9 +87,9 @@ def test_a_cpu_budget_stops_the_run_and_is_recorded(data, capfd):
     assert 1 <= record["selected"]["step"] < 100000 and record["selected"]["cpu_seconds"] >= 0.5
 
 
-def test_features_kind_refuses_another_image_size_and_the_shipped_weights_stay_cnn(data, capfd):
-    assert run(["train", "structure", "--data", str(data / "data"), "--out", str(data / "bad"), "--steps", "1",
-                "--size", "64"] + FEATURES) == 2
+def test_features_kind_refuses_another_image_size_and_the_shipped_weights_stay_cnn(feature_data, capfd):
+    assert run(["train", "structure", "--data", str(feature_data / "data"), "--out", str(feature_data / "bad"),
+                "--steps", "1", "--size", "64"] + FEATURES) == 2
     assert "sees 224 px images" in capfd.readouterr().err
     model, _, _, _ = predictor.load_model(predictor.DEFAULT_WEIGHTS)
     assert model.cfg.encoder == "cnn"

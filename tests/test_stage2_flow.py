@@ -11,7 +11,7 @@ import torch
 
 from freecad_img2cad import program, structure
 from img2cad.data import sample
-from img2cad.stage2 import TEMPERATURE, encoding, examples, flow
+from img2cad.stage2 import TEMPERATURE, encoding, examples, flow, inputs
 from img2cad.stage2.model import ImageContext, Mixture, ModelConfig, TrAssembler, cross_attend, minilm_table
 
 from conftest import REPO
@@ -35,7 +35,7 @@ def batch():
                             encoding.template(structure.structure_of(p)), encoding.encode(p), structure.structure_of(p))
            for k, p in enumerate(progs)]
     st = encoding.Standardiser.fit([(e.template, e.values) for e in exs])
-    return examples.batch_of(exs, st)
+    return examples.batch_of(exs, st, inputs.PixelInputs(128))
 
 
 @pytest.mark.parametrize("variant", ["full", "flat", "nosem", "regression"])

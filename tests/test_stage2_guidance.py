@@ -180,7 +180,7 @@ def _tiny_sampler(prog):
                                     vocabulary=vocabulary), torch.randn(len(vocabulary), 384)).eval()
     t = encoding.template(structure.structure_of(prog))
     st = encoding.Standardiser.fit([(t, encoding.encode(p)) for p in (prog, _table(60.0))])
-    batch = examples.collate([t], None, [np.zeros((model.image.size, model.image.size, 3), dtype=np.uint8)])
+    batch = examples.collate([t], None, torch.zeros(1, 3, model.image.size, model.image.size))
     return model, batch, t, st
 
 

@@ -9,6 +9,7 @@ import torch
 
 from cli_runner import generate_dataset
 from cli_runner import run_cli as _run
+from img2cad.data import dataset
 
 torch.set_num_threads(1)
 
@@ -26,7 +27,8 @@ def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, ca
     for name in ("assembler.safetensors", "assembler.json", "last.pt", "train.log"):
         assert os.path.exists(os.path.join(out, name)), name
     meta = json.load(open(os.path.join(out, "assembler.json")))
-    assert meta["training"]["data_seed"] == 0 and meta["training"]["train_samples"] == 4
+    kept = [r for r in dataset.records(data, "train") if not dataset.is_heldout(r)]  # held-out styles left out
+    assert meta["training"]["data_seed"] == 0 and meta["training"]["train_samples"] == len(kept) == 3
     assert meta["shift"] == 0.5 and meta["model"]["variant"] == "nosem"
     assert _run(base + ["--steps", "4", "--resume"]) == 0
     assert "resumed at step 2" in capsys.readouterr().out

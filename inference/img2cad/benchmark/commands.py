@@ -116,8 +116,7 @@ def _test_records(data, categories, split, limit, styles="all"):
 
     chosen = []
     for c in categories:
-        records = [r for _, _, rs in data for r in rs if r.category == c
-                   and (styles == "all" or dataset.is_heldout(r) == (styles == "heldout"))]
+        records = [r for _, _, rs in data for r in rs if r.category == c and dataset.wanted_style(r, styles)]
         if not records:
             raise InputError("%s: no %s objects of category %s%s" % (", ".join(root for root, _, _ in data), split, c,
                                                                    "" if styles == "all" else " in the %s styles" % styles))

@@ -254,6 +254,12 @@ def is_heldout(record):
     return record.style in HELDOUT_STYLES.get(record.category, ())
 
 
+def wanted_style(record, styles):
+    """Whether a record is in a style selection: "all", "training" (every style but the held-out
+    ones: what training and its val selection see) or "heldout"."""
+    return styles == "all" or is_heldout(record) == (styles == "heldout")
+
+
 def records(root, split=None, finished=False):
     """The Records of a generated dataset (from its manifest), optionally one split only.
 

@@ -4,12 +4,9 @@ training), and how a photo becomes that same input at inference.
 
 - cnn: the view padded to a square and resized to the model's image size (uint8); training
   shifts and recolours the batch.
-- efficientnet-lite0: the frozen encoder's s16 and s32 maps. Training reads them from the
-  feature cache (features/cache.py) and never runs the encoder. Inference pads the photo to a
-  square and runs the encoder, whose own preprocessing (efficientnet.to_tensor) is the one the
-  cache was made with: a square view takes exactly the cache's path, and the maps are rounded
-  to float16 as the cache stores them. The maps are not augmented (that would need the encoder
-  on every step).
+- efficientnet-lite0: the frozen encoder's s16 and s32 maps, read from the feature cache in
+  training and computed from the photo at inference (features/adapter.FeatureInputs, which
+  stage 2 shares).
 """
 
 import numpy as np
@@ -17,7 +14,11 @@ import numpy as np
 
 def for_config(cfg):
     """The image side of a ModelConfig's encoder kind."""
-    return FeatureInputs() if cfg.encoder == "efficientnet-lite0" else PixelInputs(cfg.image_size)
+    if cfg.encoder == "efficientnet-lite0":
+        from ..features.adapter import FeatureInputs
+
+        return FeatureInputs()
+    return PixelInputs(cfg.image_size)
 
 
 def augment(x, generator):
@@ -58,38 +59,3 @@ class PixelInputs:
         from .model import fit_image
 
         return self.batch([fit_image(image, self.size) for image in images])
-
-
-class FeatureInputs:
-    """The efficientnet-lite0 model's input: the frozen encoder's maps (model.FeatureMaps). The
-    encoder is loaded on the first photo, so training, which reads the cache, never loads it."""
-
-    def __init__(self):
-        self._encoder = None
-
-    def of_view(self, record, view):
-        from ..features import cache
-
-        arrays = cache.load(record, view)
-        return arrays["s16"], arrays["s32"]
-
-    def batch(self, items, generator=None):
-        """FeatureMaps of float16 (s16, s32) pairs; `generator` is not used (no augmentation)."""
-        import torch
-
-        from .model import FeatureMaps
-
-        return FeatureMaps(*(torch.from_numpy(np.stack([item[k] for item in items])).float() for k in (0, 1)))
-
-    def of_photos(self, images):
-        from .model import pad_square
-
-        maps = self.encoder().feature_maps([pad_square(image) for image in images])
-        return self.batch([(s16, s32) for s16, s32 in zip(maps["s16"].half().numpy(), maps["s32"].half().numpy())])
-
-    def encoder(self):
-        if self._encoder is None:
-            from ..features.efficientnet import Encoder
-
-            self._encoder = Encoder()
-        return self._encoder

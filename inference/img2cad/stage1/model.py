@@ -5,17 +5,18 @@ them. The decoder keeps a key/value cache so that decoding costs one token's wor
 Two image sides (`ModelConfig.encoder`): "cnn", a small CNN trained from scratch on pixels
 (the shipped weights), and "efficientnet-lite0", a small trainable adapter over the frozen
 EfficientNet-Lite0's s16 and s32 maps (features/efficientnet.py), which training reads from
-the feature cache and inference computes from the photo (stage1/inputs.py).
+the feature cache and inference computes from the photo (stage1/inputs.py, features/adapter.py).
 """
 
 from dataclasses import asdict, dataclass
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ..features import efficientnet
+from ..features.adapter import FeatureAdapter
+from ..images import pad_square
 
 
 ENCODERS = ("cnn", "efficientnet-lite0")
@@ -65,44 +66,6 @@ class ImageEncoder(nn.Module):
     def forward(self, images):
         features = self.net(images).flatten(2).transpose(1, 2)
         return self.norm(features + self.position)
-
-
-@dataclass(frozen=True)
-class FeatureMaps:
-    """A batch of the frozen encoder's maps, the efficientnet-lite0 model's input. Rows are
-    selected like a tensor's (`maps[rows]`), so batching and data-parallel sharing treat it as one."""
-
-    s16: torch.Tensor  # (B, 112, 14, 14)
-    s32: torch.Tensor  # (B, 320, 7, 7)
-
-    def __getitem__(self, rows):
-        return FeatureMaps(self.s16[rows], self.s32[rows])
-
-    def __len__(self):
-        return len(self.s16)
-
-
-class FeatureAdapter(nn.Module):
-    """FeatureMaps -> (B, 14*14 + 7*7, width) tokens: a 1x1 projection per scale to the decoder
-    width, learned 2-D positions per scale, one LayerNorm. The only trainable image side of the
-    efficientnet-lite0 model: the encoder itself stays frozen (and out of the weights file)."""
-
-    def __init__(self, cfg):
-        super().__init__()
-        channels16, channels32 = efficientnet.STAGES[efficientnet.S16_STAGE][4], efficientnet.STAGES[-1][4]
-        self.project16 = nn.Conv2d(channels16, cfg.width, 1)
-        self.project32 = nn.Conv2d(channels32, cfg.width, 1)
-        self.position16 = nn.Parameter(torch.randn(1, (efficientnet.SIDE // 16) ** 2, cfg.width) * 0.02)
-        self.position32 = nn.Parameter(torch.randn(1, (efficientnet.SIDE // 32) ** 2, cfg.width) * 0.02)
-        self.norm = nn.LayerNorm(cfg.width)
-
-    def forward(self, maps):
-        s16 = self.project16(maps.s16).flatten(2).transpose(1, 2) + self.position16
-        s32 = self.project32(maps.s32).flatten(2).transpose(1, 2) + self.position32
-        return self.norm(torch.cat([s16, s32], 1))
-
-
-IMAGE_SIDES = {"cnn": ImageEncoder, "efficientnet-lite0": FeatureAdapter}
 
 
 class Attention(nn.Module):
@@ -155,7 +118,7 @@ class StructureModel(nn.Module):
     def __init__(self, cfg):
         super().__init__()
         self.cfg = cfg
-        self.encoder = IMAGE_SIDES[cfg.encoder](cfg)
+        self.encoder = ImageEncoder(cfg) if cfg.encoder == "cnn" else FeatureAdapter(cfg.width)
         self.embed = nn.Embedding(cfg.vocab_size, cfg.width)
         self.position = nn.Parameter(torch.randn(1, cfg.max_len, cfg.width) * 0.02)
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.layers))
@@ -164,7 +127,8 @@ class StructureModel(nn.Module):
 
     def memory(self, inputs):
         """Per layer the cross-attention keys and values of the image tokens. `inputs`: pixels
-        (B, 3, S, S) for the cnn encoder, FeatureMaps for efficientnet-lite0 (stage1/inputs.py)."""
+        (B, 3, S, S) for the cnn encoder, features.adapter.FeatureMaps for efficientnet-lite0
+        (stage1/inputs.py)."""
         features = self.encoder(inputs)
         return [layer.cross_attn.keys_values(features) for layer in self.layers]
 
@@ -190,24 +154,6 @@ def select_rows(memory, caches, rows):
     for cache in caches:
         cache[:] = [t[rows] for t in cache]
     return memory
-
-
-def pad_square(image):
-    """An H x W x 3 uint8 RGB image padded to a square with its border colour (the object keeps
-    its proportions); a square image is returned as it is."""
-    import cv2
-
-    from .predictor import as_image
-
-    image = as_image(image)
-    h, w = image.shape[:2]
-    if h == w:
-        return image
-    side = max(h, w)
-    top, left = (side - h) // 2, (side - w) // 2
-    border = np.median(np.concatenate([image[0], image[-1], image[:, 0], image[:, -1]]), axis=0)
-    return cv2.copyMakeBorder(image, top, side - h - top, left, side - w - left, cv2.BORDER_CONSTANT,
-                              value=[int(c) for c in border])
 
 
 def fit_image(image, size):

@@ -15,8 +15,9 @@ import socket
 import urllib.error
 import urllib.request
 
+from ..images import as_image
 from . import prompt, repair
-from .predictor import StructurePrediction, StructurePredictor, as_image, check_request
+from .predictor import StructurePrediction, StructurePredictor, check_request
 
 ENDPOINTS = ("chat", "generate")
 MAX_REPLY_BYTES = 4 * 1024 * 1024

@@ -11,8 +11,6 @@ import json
 import os
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from freecad_img2cad import program
 from freecad_img2cad.structure import Structure
 
@@ -255,12 +253,3 @@ def load_predictor(kind="builtin", path=None, **options):
 
         return vlm.VLMPredictor(path, **options)
     raise ValueError("unknown predictor kind %r (expected builtin, ollama or vlm)" % (kind,))
-
-
-def as_image(array):
-    """A predictor input check shared by every backend."""
-    image = np.asarray(array)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError("an image must be an H x W x 3 uint8 RGB array, got %s %s"
-                         % (image.dtype, "x".join(map(str, image.shape))))
-    return image

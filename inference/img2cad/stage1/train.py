@@ -6,9 +6,9 @@ nor the val selection sees, so that the benchmark's held-out split stays unseen.
 side is the encoder kind's (stage1/inputs.py): pixels for the cnn, cached frozen-encoder maps
 for efficientnet-lite0. Teacher-forced cross-entropy over the structure tokens, AdamW with
 warm-up and cosine decay, light photometric and shift augmentation of pixels. `cpu_seconds`
-stops a run when its training steps have used that much process CPU time (validation and
-data loading not counted; other jobs on the machine do not change it), and the cosine decay
-then follows the budget spent, so arms of an A/B get equal compute. Precision "auto" is fp32: on
+(cpu_budget.py) stops a run when its training steps have used that much process CPU time
+(validation and data loading not counted; other jobs on the machine do not change it), and the
+cosine decay then follows the budget spent, so arms of an A/B get equal compute. Precision "auto" is fp32: on
 this project's CPUs (no bf16 instructions) bf16 autocast made a step 1.6-1.9x slower
 (docs/benchmarks.md). `init` starts from trained weights (the image position grid resized
 when the image size changes), so a model can be carried to larger images or new data.
@@ -32,6 +32,7 @@ import numpy as np
 
 from freecad_img2cad import structure
 
+from ..cpu_budget import CpuBudget
 from ..data import dataset
 from . import inputs, predictor, tokens
 
@@ -73,7 +74,7 @@ def load_examples(roots, split, vocab, read_view, category="all", views=None, st
     items, ids, categories, kinds, names = [], [], [], [], []
     for root in roots:
         for rec in dataset.records(root, split):
-            if category != "all" and rec.category != category or not wanted_style(rec, styles):
+            if category != "all" and rec.category != category or not dataset.wanted_style(rec, styles):
                 continue
             try:
                 target = vocab.encode(structure.parse(rec.structure()))
@@ -89,11 +90,6 @@ def load_examples(roots, split, vocab, read_view, category="all", views=None, st
         raise dataset.DatasetError(", ".join(roots), "no %s examples%s" % (
             split, "" if styles == "all" else " in the %s styles" % styles))
     return Examples(items, ids, categories, kinds, names)
-
-
-def wanted_style(record, styles):
-    """styles "all", "training" (every style but the held-out ones) or "heldout"."""
-    return styles == "all" or dataset.is_heldout(record) == (styles == "heldout")
 
 
 def pad_batch(seqs, pad):
@@ -257,34 +253,31 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
     model.train()
     order, cursor = rng.permutation(len(train_set.ids)), 0
     tick, running = time.monotonic(), []
-    budget_spent = spent / cpu_seconds if cpu_seconds else 0.0
-    while step < steps and budget_spent < 1.0:
-        started = time.process_time()
-        if cursor + batch > len(order):
-            order, cursor = rng.permutation(len(train_set.ids)), 0
-        idx = order[cursor:cursor + batch]
-        cursor += batch
-        x = context.share(side.batch([train_set.inputs[i] for i in idx], generator))
-        for group in optimizer.param_groups:
-            group["lr"] = learning_rate(step, steps, lr, budget_spent)
-        with _autocast(precision):
-            loss = loss_of(net, x, [train_set.ids[i] for i in context.share(idx)], pad)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
-        running.append(float(loss.detach()))
-        step += 1
-        spent += time.process_time() - started
-        if cpu_seconds:  # the ranks' mean, so that every rank sets the same rate and stops at the same step
-            budget_spent = context.all_reduce_mean(spent) / cpu_seconds
-        last = step == steps or budget_spent >= 1.0
+    budget = CpuBudget(cpu_seconds, context, spent)
+    while step < steps and not budget.exhausted:
+        with budget.step():
+            if cursor + batch > len(order):
+                order, cursor = rng.permutation(len(train_set.ids)), 0
+            idx = order[cursor:cursor + batch]
+            cursor += batch
+            x = context.share(side.batch([train_set.inputs[i] for i in idx], generator))
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(step, steps, lr, budget.fraction)
+            with _autocast(precision):
+                loss = loss_of(net, x, [train_set.ids[i] for i in context.share(idx)], pad)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimizer.step()
+            running.append(float(loss.detach()))
+            step += 1
+        last = step == steps or budget.exhausted
         if step % 50 == 0 or last:
             rate = len(running) / (time.monotonic() - tick)
             mean_loss = context.all_reduce_mean(np.mean(running))  # every rank: a collective
-            log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  %.0f CPU s%s"
-                % (step, steps, mean_loss, learning_rate(step, steps, lr, budget_spent), rate, spent,
-                   " of %.0f" % cpu_seconds if cpu_seconds else "  ETA %d min" % ((steps - step) / rate / 60)))
+            log("step %d/%d  loss %.4f  lr %.2e  %.2f steps/s  %s%s"
+                % (step, steps, mean_loss, learning_rate(step, steps, lr, budget.fraction), rate, budget.describe(),
+                   "" if cpu_seconds else "  ETA %d min" % ((steps - step) / rate / 60)))
             tick, running = time.monotonic(), []
         if step % eval_every == 0 or last:
             if context.is_main:
@@ -293,14 +286,15 @@ def train(data, out, context, steps=6000, seed=0, batch=32, lr=1e-3, resume=Fals
                 log("val at step %d: exact %.3f  loss %.4f%s"
                     % (step, exact, vloss, "  (best so far)" if better else ""))
                 if better:
-                    record = {"step": step, "val_exact": exact, "val_loss": vloss, "cpu_seconds": round(spent, 1)}
+                    record = {"step": step, "val_exact": exact, "val_loss": vloss,
+                              "cpu_seconds": round(budget.spent, 1)}
                     config["training"]["selected"] = record
                     predictor.save_weights(model, config, os.path.join(out, WEIGHTS))
-                _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history, spent)
+                _save_checkpoint(ckpt_path, model, optimizer, generator, rng, step, record, cfg, history, budget.spent)
             context.barrier()
             tick = time.monotonic()
     log("stopped at step %d after %.0f CPU s of training steps%s" % (
-        step, spent, " (the budget)" if budget_spent >= 1.0 else ""))
+        step, budget.spent, " (the budget)" if budget.exhausted else ""))
     log("best: step %d, val exact %.3f, val loss %.4f -> %s" % (record["step"], record["val_exact"], record["val_loss"],
                                                               os.path.join(out, WEIGHTS)))
     return record

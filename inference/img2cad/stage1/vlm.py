@@ -14,8 +14,9 @@ preprocessor_config.json when present. Nothing is downloaded (local_files_only).
 import json
 import os
 
+from ..images import as_image
 from . import prompt, repair
-from .predictor import StructurePrediction, StructurePredictor, as_image, check_request
+from .predictor import StructurePrediction, StructurePredictor, check_request
 
 FAMILIES = ("qwen2_vl", "mllama")
 

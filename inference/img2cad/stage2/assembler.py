@@ -21,20 +21,22 @@ import numpy as np
 
 from freecad_img2cad import program
 
-from . import TEMPERATURE, encoding, examples, flow, repair, weights
+from . import TEMPERATURE, encoding, examples, flow, inputs, repair, weights
 from . import guidance as symmetry
 
 log = logging.getLogger(__name__)
 
 
 class Assembler:
-    def __init__(self, model, standardiser, shift, meta):
+    def __init__(self, model, standardiser, shift, meta, encoder=None):
+        """`encoder`: an efficientnet.Encoder already loaded, for weights on its features (else
+        they load their own on the first photo); other weights ignore it."""
         self.model = model
         self.standardiser = standardiser
         self.shift = shift
         self.meta = meta
         self.category = model.config.category
-        self.size = model.image.size
+        self.inputs = inputs.for_config(model.config, encoder)
         self.last_report = {}  # what the last sample() call did: samples drawn, dropped and why, guidance
 
     def sample(self, image, structure, n=1, steps=32, guidance=True, seed=0, on_step=None, build=True,
@@ -51,8 +53,8 @@ class Assembler:
         if n < 1 or steps < 1:
             raise ValueError("n and steps must be at least 1")
         template = encoding.template(structure, self.category)
-        picture = examples.square_image(image, self.size)
-        batch = examples.collate([template] * n, None, [picture] * n)
+        picture = self.inputs.of_photos([image])  # the frozen encoder, if any, runs once per photo
+        batch = examples.collate([template] * n, None, picture[[0] * n])
         guide = None
         if guidance and structure.symmetry != "none":
             guide = symmetry.Guide(structure, template, self.standardiser, seed=seed)
@@ -115,9 +117,11 @@ def _uncertainty(structure, values):
     return {path: float(round(std[i, j, c], 6)) for (i, j, c), path in encoding.attribute_paths(structure).items()}
 
 
-def load_assembler(path=None, category=None):
+def load_assembler(path=None, category=None, encoder=None):
     """The assembler of `path` — a weights stem (or its .json or .safetensors), or a folder of
-    per-category weights, whose `category` ones are taken — or the shipped weights of `category`."""
+    per-category weights, whose `category` ones are taken — or the shipped weights of `category`.
+    `encoder`: an efficientnet.Encoder the process has loaded already, shared by weights on its
+    features (which must have been trained on its weights' features: a WeightsError otherwise)."""
     if path is not None and os.path.isdir(path):
         if category is None:
             raise ValueError("a folder of assembler weights needs a category to choose from it")
@@ -127,5 +131,5 @@ def load_assembler(path=None, category=None):
             raise ValueError("load_assembler needs a weights path or a category")
         examples.check_category(category)
         path = weights.default_stem(category)
-    model, standardiser, shift, meta = weights.load(path, category)
-    return Assembler(model, standardiser, shift, meta)
+    model, standardiser, shift, meta = weights.load(path, category, encoder.id if encoder else None)
+    return Assembler(model, standardiser, shift, meta, encoder)

@@ -28,7 +28,7 @@ def train_main(args):
         part_code_in_rows=args.part_code_in_rows, x0_weight=args.x0_weight,
         output=args.output, init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
         image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
-        command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+        cpu_seconds=args.cpu_seconds, command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
     with distributed.init() as context:
         try:
             best = train.train(cfg, context)
@@ -47,7 +47,7 @@ def evaluate_main(args):
         return _error("%s: no such dataset folder" % args.data)
     try:
         report = evaluate.run(args.data, args.category, args.weights, args.split, args.limit, args.samples,
-                              args.steps, args.guidance, args.seed, args.temperature)
+                              args.steps, args.guidance, args.seed, args.temperature, args.styles)
     except (DatasetError, weights.WeightsError, ValueError, OSError) as e:
         return _error(str(e))
     text = evaluate.format_report(report)
@@ -84,10 +84,16 @@ def add_train_parser(train_sub):
                    help="start from trained weights of the same shape (regression weights may start a "
                         "preconditioned flow model)")
     a.add_argument("--val-every", type=int, default=200, metavar="N", help="validate (val split) every N steps")
-    a.add_argument("--image-encoder", default="cnn", choices=("cnn", "dinov2"))
+    a.add_argument("--image-encoder", default="cnn", choices=("cnn", "dinov2", "efficientnet-lite0"),
+                   help="cnn: learned from scratch on 128 px; dinov2: frozen, from --image-folder; "
+                        "efficientnet-lite0: an adapter over the frozen encoder's cached maps "
+                        "(run `img2cad data features --data DIR` first)")
     a.add_argument("--image-folder", default=None, metavar="DIR", help="dinov2: local transformers folder")
     a.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"))
     a.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    a.add_argument("--cpu-seconds", type=float, default=None, metavar="S",
+                   help="also stop when the training steps have used S seconds of process CPU time "
+                        "(validation and loading not counted); the cosine decay follows the budget")
     a.add_argument("--resume", action="store_true", help="continue from DIR/last.pt")
     a.set_defaults(run=train_main)
 
@@ -99,6 +105,9 @@ def add_evaluate_parser(evaluate_sub):
     e.add_argument("--category", required=True, choices=("chair", "table", "storagefurniture"))
     e.add_argument("--weights", default=None, metavar="STEM", help="weights (default: the shipped ones)")
     e.add_argument("--split", default="test", choices=("val", "test"))
+    e.add_argument("--styles", default="all", choices=("all", "training", "heldout"),
+                   help="heldout: only the styles training never sees (data.dataset.HELDOUT_STYLES); "
+                        "training: the others")
     e.add_argument("--limit", type=int, default=0, help="first N objects only (0: all)")
     e.add_argument("--samples", type=int, default=1, help="samples per object (the first valid one is scored)")
     e.add_argument("--steps", type=int, default=32)

@@ -1,9 +1,12 @@
 """Image encoders behind one interface: `encoder(images) -> tokens [B, N, width]`.
 
-`images` are float tensors [B, 3, S, S] in [0, 1] at the encoder's `size`. The built-in
-CNN is trained from scratch with the assembler (CPU-friendly); DINOv2 is loaded from a
-local folder through transformers and frozen, as in the paper; its patch tokens (no CLS)
-are projected to the model width.
+For the pixel encoders `images` are float tensors [B, 3, S, S] in [0, 1] at the encoder's
+size (PIXEL_SIZES). The built-in CNN is trained from scratch with the assembler
+(CPU-friendly); DINOv2 is loaded from a local folder through transformers and frozen, as in
+the paper; its patch tokens (no CLS) are projected to the model width. "efficientnet-lite0"
+takes the frozen EfficientNet-Lite0's maps (features.adapter.FeatureMaps), which training
+reads from the feature cache: its only trainable part is the shared adapter
+(features.adapter.FeatureAdapter), 245 tokens from the s16 and s32 maps.
 """
 
 import torch
@@ -11,12 +14,14 @@ from torch import nn
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+KINDS = ("cnn", "dinov2", "efficientnet-lite0")
+PIXEL_SIZES = {"cnn": 128, "dinov2": 224}
 
 
 class ConvEncoder(nn.Module):
     """Four stride-2 conv stages: a 128-pixel image gives an 8 x 8 grid of tokens."""
 
-    def __init__(self, width, size=128, channels=(32, 64, 96)):
+    def __init__(self, width, size=PIXEL_SIZES["cnn"], channels=(32, 64, 96)):
         super().__init__()
         self.size = size
         layers, c_in = [], 3
@@ -36,7 +41,7 @@ class ConvEncoder(nn.Module):
 class DinoEncoder(nn.Module):
     """A frozen DINOv2 from a local transformers folder (config.json + weights)."""
 
-    def __init__(self, width, folder, size=224):
+    def __init__(self, width, folder, size=PIXEL_SIZES["dinov2"]):
         super().__init__()
         from transformers import Dinov2Model
 
@@ -67,4 +72,8 @@ def make_encoder(kind, width, folder=None):
         if not folder:
             raise ValueError("the dinov2 image encoder needs a local folder with its config.json and weights")
         return DinoEncoder(width, folder)
-    raise ValueError("unknown image encoder %r (expected cnn or dinov2)" % (kind,))
+    if kind == "efficientnet-lite0":
+        from ..features.adapter import FeatureAdapter
+
+        return FeatureAdapter(width)
+    raise ValueError("unknown image encoder %r (expected one of: %s)" % (kind, ", ".join(KINDS)))

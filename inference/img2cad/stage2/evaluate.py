@@ -22,16 +22,19 @@ from .assembler import load_assembler
 
 
 def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32, guidance="on", seed=0,
-        temperature=TEMPERATURE):
+        temperature=TEMPERATURE, styles="all"):
+    """The report of `weights` on the `split` objects of `category` in a style selection
+    (data.dataset.wanted_style), the first `limit` of them (0: all)."""
     from ..data import dataset
 
     examples.check_category(category)
     assembler = load_assembler(weights, category)
-    records = [r for r in dataset.records(root, split) if r.category == category]
+    records = [r for r in dataset.records(root, split) if r.category == category and dataset.wanted_style(r, styles)]
     if limit:
         records = records[:limit]
     if not records:
-        raise dataset.DatasetError(root, "no %s objects of category %s" % (split, category))
+        raise dataset.DatasetError(root, "no %s objects of category %s%s" % (
+            split, category, "" if styles == "all" else " in the %s styles" % styles))
     rows, seconds = [], []
     for r in records:
         struct = structure.structure_of(r.program())
@@ -52,7 +55,8 @@ def run(root, category, weights=None, split="test", limit=0, samples=1, steps=32
         rows.append(row)
     ok = [r for r in rows if r["ok"]]
     return {
-        "category": category, "split": split, "weights": assembler.meta["id"], "variant": assembler.model.config.variant,
+        "category": category, "split": split, "styles": styles, "weights": assembler.meta["id"],
+        "variant": assembler.model.config.variant, "image_encoder": assembler.model.config.image_encoder,
         "objects": len(rows), "samples": samples, "steps": steps, "guidance": guidance, "seed": seed,
         "temperature": temperature,
         "occ": len(ok) / len(rows),
@@ -73,11 +77,12 @@ def format_report(report):
     def f(v, fmt="%.4f"):
         return "n/a" if v is None else fmt % v
 
-    return ("%s %s (%s, guidance %s, temperature %g, %d objects, %d samples, %d steps): "
+    styles = "" if report["styles"] == "all" else " %s styles" % report["styles"]
+    return ("%s %s%s (%s, guidance %s, temperature %g, %d objects, %d samples, %d steps): "
             "CD %s  OCC %.3f  #SCC %s  SymChamfer %s "
             "(ground truth %s)  median %.2f s/object" % (
-                report["category"], report["split"], report["variant"], report["guidance"], report["temperature"],
-                report["objects"],
+                report["category"], report["split"], styles, report["variant"], report["guidance"],
+                report["temperature"], report["objects"],
                 report["samples"], report["steps"], f(report["cd"]), report["occ"], f(report["scc"], "%.2f"),
                 f(report["sym_chamfer"]), f(report["gt_sym_chamfer"]), report["median_seconds_per_object"]))
 

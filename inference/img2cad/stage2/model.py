@@ -49,8 +49,9 @@ class ModelConfig:
     part_code_in_rows: bool = False  # hierarchical only: rows know their part before the row transformer
     ffn: int = 128
     components: int = 16
-    image_encoder: str = "cnn"
+    image_encoder: str = "cnn"  # one of encoders.KINDS
     image_folder: str = ""  # dinov2 only
+    image_encoder_id: str = ""  # efficientnet-lite0 only: the weights id of the frozen encoder it was trained on
     vocabulary: tuple = field(default_factory=tuple)
     output: str = OUTPUTS[0]  # flow head's values: see the module docstring
 
@@ -90,7 +91,7 @@ class ModelConfig:
 
 
 class Batch(NamedTuple):
-    images: torch.Tensor  # [B, 3, S, S] in [0, 1]
+    images: torch.Tensor  # [B, 3, S, S] in [0, 1], or features.adapter.FeatureMaps (inputs.py)
     commands: torch.Tensor  # [B, P, R] long
     mask: torch.Tensor  # [B, P, R, ARGS] bool: predicted entries
     labels: torch.Tensor  # [B, P] long

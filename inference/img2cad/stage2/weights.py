@@ -1,10 +1,10 @@
 """Assembler weight files: `<stem>.safetensors` (tensors) + `<stem>.json` (model config, per-category
 standardisation tables, flow shift, how they were trained, a git-independent config hash).
 
-A missing file, a file of another model, weights trained with another label vocabulary or a
-config that does not fit the tensors is a `WeightsError` naming the file and the mismatch,
-never a half-loaded model. Weights are per category: `stem_in_folder` finds a category's in a
-folder of them (what `--assembler-model DIR` gives).
+A missing file, a file of another model, weights trained with another label vocabulary or on
+another frozen encoder's features, or a config that does not fit the tensors is a `WeightsError`
+naming the file and the mismatch, never a half-loaded model. Weights are per category:
+`stem_in_folder` finds a category's in a folder of them (what `--assembler-model DIR` gives).
 """
 
 import hashlib
@@ -59,8 +59,10 @@ def save(stem, model, standardiser, shift, extra):
     return weights_id(os.path.basename(stem), digest, stem + ".safetensors")
 
 
-def load(stem, category=None):
-    """(model in eval mode, standardiser, shift, metadata) from `stem` (.json/.safetensors optional)."""
+def load(stem, category=None, encoder_id=None):
+    """(model in eval mode, standardiser, shift, metadata) from `stem` (.json/.safetensors optional).
+    Weights on the frozen encoder's features must have been trained on the features of
+    `encoder_id`'s weights (default: this code's encoder, features.efficientnet.WEIGHTS_ID)."""
     for suffix in (".json", ".safetensors"):
         if stem.endswith(suffix):
             stem = stem[:-len(suffix)]
@@ -79,6 +81,7 @@ def load(stem, category=None):
         raise WeightsError(meta_path, "weights are for category %s, not %s (to serve every category, give a folder "
                            "of per-category weights, assembler-<category>.json)" % (config.category, category))
     _check_vocabulary(config, meta_path)
+    _check_image_encoder(config, meta_path, encoder_id)
     digest = config_hash(meta["model"], meta["standardiser"], meta["shift"])
     if digest != meta.get("config_hash"):
         raise WeightsError(meta_path, "config hash %s does not match its contents (%s)" % (meta.get("config_hash"), digest))
@@ -94,6 +97,20 @@ def load(stem, category=None):
     model.eval()
     meta["id"] = weights_id(os.path.basename(stem), digest, tensor_path)
     return model, standardiser, shift, meta
+
+
+def _check_image_encoder(config, meta_path, encoder_id):
+    """Weights on the frozen encoder's features read those maps channel by channel: the maps of
+    other encoder weights would be noise to them."""
+    if config.image_encoder != "efficientnet-lite0":
+        return
+    from ..features.efficientnet import WEIGHTS_ID
+
+    expected = encoder_id or WEIGHTS_ID
+    if config.image_encoder_id != expected:
+        raise WeightsError(meta_path, "trained on the features of encoder %s, not of %s; retrain them with "
+                           "`img2cad train assembler --image-encoder efficientnet-lite0` on a feature cache of %s"
+                           % (config.image_encoder_id or "(none recorded)", expected, expected))
 
 
 def _check_vocabulary(config, meta_path):
