@@ -30,6 +30,9 @@ def test_train_writes_weights_log_and_checkpoint_then_resumes(data, tmp_path, ca
     kept = [r for r in dataset.records(data, "train") if not dataset.is_heldout(r)]  # held-out styles left out
     assert meta["training"]["data_seed"] == 0 and meta["training"]["train_samples"] == len(kept) == 3
     assert meta["shift"] == 0.5 and meta["model"]["variant"] == "nosem"
+    # the command that repeats the run, defaults spelled out, whatever started it (here: pytest)
+    assert meta["training"]["command"].startswith("img2cad train assembler --data %s --category table --out %s "
+                                                  "--steps 2 --seed 0 --batch 2" % (data, out))
     assert _run(base + ["--steps", "4", "--resume"]) == 0
     assert "resumed at step 2" in capsys.readouterr().out
     steps = [json.loads(line)["step"] for line in open(os.path.join(out, "train.log"))]

@@ -5,6 +5,7 @@ command, show a progress line, and (with --ray) farm tasks out to a Ray cluster.
 import ctypes
 import logging
 import os
+import shlex
 import signal
 import socket
 import sys
@@ -32,6 +33,20 @@ def make_output_dir(path):
         print("error: %s: cannot create the output folder (%s)" % (path, e.strerror or e), file=sys.stderr)
         return False
     return True
+
+
+def command_line(words, args, options, flags=()):
+    """The command `words` with each of `options` spelled out from `args` (defaults included, a
+    list option repeated, None left out) and each set flag: what training records, so a run can
+    be repeated exactly whoever started it (a shell, torchrun, a test)."""
+    words = list(words)
+    for name in options:
+        value = getattr(args, name)
+        for item in value if isinstance(value, list) else [value]:
+            if item is not None:
+                words += ["--" + name.replace("_", "-"), str(item)]
+    words += ["--" + name.replace("_", "-") for name in flags if getattr(args, name)]
+    return " ".join(shlex.quote(w) for w in words)
 
 
 # ----------------------------------------------------------------------------- children

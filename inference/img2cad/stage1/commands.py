@@ -2,7 +2,6 @@
 (finetune) and the structure benchmark `img2cad evaluate structure` (evaluate)."""
 
 import json
-import shlex
 import sys
 
 from .. import clitools
@@ -39,14 +38,10 @@ def add_train_arguments(p):
 
 def command_line(args):
     """The full `img2cad train structure` command of these arguments, defaults spelled out."""
-    words = ["img2cad", "train", "structure"]
-    for path in args.data:
-        words += ["--data", path]
-    optional = tuple(name for name in ("cpu_seconds", "init") if getattr(args, name) is not None)
-    for name in ("out", "steps", "seed", "batch", "lr", "encoder", "size", "width", "layers", "ffn", "eval_every",
-                 "category", "threads", "precision") + optional:
-        words += ["--" + name.replace("_", "-"), str(getattr(args, name))]
-    return " ".join(shlex.quote(w) for w in words + (["--resume"] if args.resume else []))
+    return clitools.command_line(
+        ["img2cad", "train", "structure"], args,
+        ("data", "out", "steps", "seed", "batch", "lr", "encoder", "size", "width", "layers", "ffn", "eval_every",
+         "category", "threads", "precision", "cpu_seconds", "init"), ("resume",))
 
 
 def main(args):

@@ -1,7 +1,6 @@
 """`img2cad train assembler` and `img2cad evaluate assembler`: argument checks, one-line errors."""
 
 import os
-import shlex
 import sys
 
 from .. import clitools
@@ -28,7 +27,11 @@ def train_main(args):
         part_code_in_rows=args.part_code_in_rows, x0_weight=args.x0_weight,
         output=args.output, init=args.init or "", val_every=args.val_every, image_encoder=args.image_encoder,
         image_folder=args.image_folder or "", precision=args.precision, resume=args.resume, threads=args.threads,
-        cpu_seconds=args.cpu_seconds, command="img2cad " + " ".join(shlex.quote(a) for a in sys.argv[1:]))
+        cpu_seconds=args.cpu_seconds, command=clitools.command_line(
+            ["img2cad", "train", "assembler"], args,
+            ("data", "category", "out", "steps", "seed", "batch", "lr", "variant", "row_depth", "global_depth",
+             "x0_weight", "output", "init", "val_every", "image_encoder", "image_folder", "precision", "threads",
+             "cpu_seconds"), ("part_code_in_rows", "resume")))
     with distributed.init() as context:
         try:
             best = train.train(cfg, context)
