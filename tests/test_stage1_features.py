@@ -3,6 +3,7 @@ training reads the cache and never runs the encoder, the weights round-trip and 
 photo through the same preprocessing the cache used, held-out styles stay out of training, and
 a CPU-time budget stops a run."""
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -93,3 +94,14 @@ def test_features_kind_refuses_another_image_size_and_the_shipped_weights_stay_c
     assert "sees 224 px images" in capfd.readouterr().err
     model, _, _, _ = predictor.load_model(predictor.DEFAULT_WEIGHTS)
     assert model.cfg.encoder == "cnn"
+
+
+def test_weights_trained_on_another_encoders_features_are_refused(trained, tmp_path):
+    """The decoder reads the maps channel by channel: weights made on other encoder weights' maps
+    are refused at load, naming the file and the encoder they were made with."""
+    shutil.copy(trained / train.WEIGHTS, tmp_path / train.WEIGHTS)
+    config = json.loads((trained / "structure-builtin.json").read_text())
+    config["training"]["feature_weights_id"] = "other-weights@0123456789abcdef"
+    (tmp_path / "structure-builtin.json").write_text(json.dumps(config))
+    with pytest.raises(predictor.WeightsError, match="trained on the features of encoder other-weights@0123456789abcdef"):
+        predictor.load_model(str(tmp_path / train.WEIGHTS))

@@ -79,3 +79,11 @@ def weights_id(name, config_hash, tensor_path):
         for block in iter(lambda: f.read(1 << 20), b""):
             digest.update(block)
     return "%s@%s" % (name, digest.hexdigest()[:16])
+
+
+def check_feature_encoder(meta_path, recorded, expected, retrain):
+    """Weights on a frozen encoder's features read its maps channel by channel: the maps of other
+    encoder weights would be noise to them. `retrain`: the command that makes matching weights."""
+    if recorded != expected:
+        raise WeightsError(meta_path, "trained on the features of encoder %s, not of %s; retrain them with `%s` on a "
+                           "feature cache of %s" % (recorded or "(none recorded)", expected, retrain, expected))

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from freecad_img2cad import program
 from freecad_img2cad.structure import Structure
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors, vocabulary_difference, weights_id
+from ..weightfiles import (WeightsError, check_feature_encoder, read_metadata, read_tensors,
+                           vocabulary_difference, weights_id)
 from . import inputs, tokens
 
 WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "weights")
@@ -102,6 +103,11 @@ def load_model(path):
         raise WeightsError(cfg_file, "bad model or limits section (%s)" % e) from None
     if config.get("config_hash") != config_hash(config):
         raise WeightsError(cfg_file, "config_hash %r does not match its contents" % config.get("config_hash"))
+    if model_cfg.encoder == "efficientnet-lite0":
+        from ..features.efficientnet import WEIGHTS_ID
+
+        check_feature_encoder(cfg_file, config.get("training", {}).get("feature_weights_id"), WEIGHTS_ID,
+                              "img2cad train structure --encoder efficientnet-lite0")
     model = StructureModel(model_cfg)
     state, _ = read_tensors(path)
     expected = model.state_dict()

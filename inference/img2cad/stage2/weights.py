@@ -13,7 +13,8 @@ import os
 
 from freecad_img2cad import files, program
 
-from ..weightfiles import WeightsError, read_metadata, read_tensors, vocabulary_difference, weights_id
+from ..weightfiles import (WeightsError, check_feature_encoder, read_metadata, read_tensors,
+                           vocabulary_difference, weights_id)
 from . import encoding
 from .model import ModelConfig, TrAssembler
 
@@ -100,17 +101,12 @@ def load(stem, category=None, encoder_id=None):
 
 
 def _check_image_encoder(config, meta_path, encoder_id):
-    """Weights on the frozen encoder's features read those maps channel by channel: the maps of
-    other encoder weights would be noise to them."""
     if config.image_encoder != "efficientnet-lite0":
         return
     from ..features.efficientnet import WEIGHTS_ID
 
-    expected = encoder_id or WEIGHTS_ID
-    if config.image_encoder_id != expected:
-        raise WeightsError(meta_path, "trained on the features of encoder %s, not of %s; retrain them with "
-                           "`img2cad train assembler --image-encoder efficientnet-lite0` on a feature cache of %s"
-                           % (config.image_encoder_id or "(none recorded)", expected, expected))
+    check_feature_encoder(meta_path, config.image_encoder_id, encoder_id or WEIGHTS_ID,
+                          "img2cad train assembler --image-encoder efficientnet-lite0")
 
 
 def _check_vocabulary(config, meta_path):
