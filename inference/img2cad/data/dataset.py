@@ -109,7 +109,7 @@ def finished_sample(root, identifier):
 
 
 def manifest(settings, summaries):
-    samples = [dict(s, split=split_of(s["id"])) for s in summaries]
+    samples = _with_splits(summaries)
     splits = {name: [s["id"] for s in samples if s["split"] == name] for name, _ in SPLITS}
     return {"format": FORMAT, "version": VERSION, **settings, "n": len(samples), "splits": splits,
             "statistics": statistics(settings["category"], samples), "samples": samples}
@@ -294,4 +294,9 @@ def _finished_samples(root):
     read_json(os.path.join(root, CONFIG_FILE))  # a generated dataset, or a DatasetError naming the file
     names = sorted(n for n in os.listdir(root) if not n.startswith(".") and os.path.isdir(os.path.join(root, n)))
     done = (finished_sample(root, n) for n in names)
-    return [dict(s, split=split_of(s["id"])) for s in done if s is not None]
+    return _with_splits(s for s in done if s is not None)
+
+
+def _with_splits(summaries):
+    """Sample summaries with the split each one's id puts it in."""
+    return [dict(s, split=split_of(s["id"])) for s in summaries]
