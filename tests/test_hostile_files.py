@@ -179,10 +179,22 @@ def wait_until(condition, seconds=60):
 
 def start_cli(*argv):
     """`img2cad ARGV…` running, with Ctrl-C's default meaning even where the test runs in the
-    background (a shell starts background jobs with SIGINT ignored)."""
-    return subprocess.Popen([sys.executable, "-m", "img2cad.cli", *argv], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
+    background (a shell starts background jobs with SIGINT ignored), and its Python stack
+    printed on SIGABRT (see stop_cli)."""
+    return subprocess.Popen([sys.executable, "-X", "faulthandler", "-m", "img2cad.cli", *argv], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def stop_cli(cli, stop):
+    """Send `stop` and return the command's stderr once it has exited; a command that does not
+    exit within 30 s fails the test with the stack it hangs in."""
+    cli.send_signal(stop)
+    try:
+        return cli.communicate(timeout=30)[1]
+    except subprocess.TimeoutExpired:
+        cli.send_signal(signal.SIGABRT)
+        pytest.fail("%s did not stop within 30 s; it hung in:\n%s" % (stop.name, cli.communicate(timeout=30)[1]))
 
 
 def staging_folders(out, prefix):
@@ -197,8 +209,7 @@ def test_a_stopped_build_kills_its_sandbox_and_removes_its_staging_folder(tmp_pa
     try:
         wait_until(lambda: children(cli.pid) and staging_folders(out, ".img2cad-build-"))
         (sandbox,) = children(cli.pid)
-        cli.send_signal(stop)
-        _, err = cli.communicate(timeout=30)
+        err = stop_cli(cli, stop)
     finally:
         cli.kill()
     assert cli.returncode == 128 + stop and err == message
@@ -222,8 +233,7 @@ def test_a_stopped_fcstd_run_kills_freecadcmd_and_what_it_started(tmp_path, stop
         wait_until(lambda: children(cli.pid) and children(children(cli.pid)[0]))
         (shell,) = children(cli.pid)
         (sleeper,) = children(shell)
-        cli.send_signal(stop)
-        cli.communicate(timeout=30)
+        stop_cli(cli, stop)
     finally:
         cli.kill()
     assert cli.returncode == 128 + stop
@@ -356,3 +366,17 @@ def test_convert_converts_again_an_image_whose_fcstd_is_broken(tmp_path, capsys,
     assert files.is_fcstd(str(out / "table.FCStd"))
     assert run_cli(argv) == 0
     assert "already converted, skipped" in capsys.readouterr().err
+
+
+def test_waiting_for_a_child_times_out_and_then_reports_its_exit_code():
+    from img2cad.clitools import child_options, kill_group, wait_child
+
+    sleeper = subprocess.Popen(["sleep", "30"], **child_options())
+    try:
+        with pytest.raises(subprocess.TimeoutExpired):
+            wait_child(sleeper, 0.2)
+        assert sleeper.returncode is None
+    finally:
+        kill_group(sleeper)
+    quick = subprocess.Popen(["sh", "-c", "exit 3"], **child_options())
+    assert wait_child(quick, 10) == 3 and wait_child(quick, 10) == 3

@@ -5,9 +5,11 @@ command, show a progress line, and (with --ray) farm tasks out to a Ray cluster.
 import ctypes
 import logging
 import os
+import select
 import shlex
 import signal
 import socket
+import subprocess
 import sys
 import time
 
@@ -81,6 +83,25 @@ def kill_group(process):
     except ProcessLookupError:
         pass
     process.wait()
+
+
+def wait_child(process, timeout):
+    """`process.wait(timeout)` that a stop signal cannot wedge. Popen.wait polls with its internal
+    lock taken, and a SIGTERM or Ctrl-C raised in the main thread just after the lock is taken
+    leaves it taken for good, so the `finally` that kills and reaps the child then hangs (seen
+    in CI). Waiting on a pidfd holds no lock while it waits."""
+    if process.returncode is not None or not hasattr(os, "pidfd_open"):
+        return process.wait(timeout)
+    try:
+        pidfd = os.pidfd_open(process.pid)
+    except ProcessLookupError:  # already reaped
+        return process.wait()
+    try:
+        if not select.select([pidfd], [], [], timeout)[0]:
+            raise subprocess.TimeoutExpired(process.args, timeout)
+    finally:
+        os.close(pidfd)
+    return process.wait()
 
 
 class Progress:

@@ -18,7 +18,7 @@ import tempfile
 import freecad_img2cad
 from freecad_img2cad import files
 
-from .clitools import child_options, kill_group, load_programs
+from .clitools import child_options, kill_group, load_programs, wait_child
 
 # Where freecad_img2cad lives; freecadcmd imports it from here and then forgets the folder,
 # so FreeCAD's Python never sees anything else that may sit beside it (a venv's site-packages).
@@ -102,7 +102,7 @@ def _run(exe, env, timeout):
         except OSError as e:
             return -1, "cannot start %s (%s)" % (exe, e.strerror or e)
         try:
-            code = proc.wait(timeout=timeout)
+            code = wait_child(proc, timeout)
         except subprocess.TimeoutExpired:
             code = None
         finally:

@@ -12,6 +12,8 @@ import tempfile
 
 from freecad_img2cad import client, files, program
 
+from ..clitools import wait_child
+
 OUTPUTS = (("json", program.SUFFIX), ("stl", ".stl"), ("step", ".step"), ("overlay", ".overlay.png"))
 
 
@@ -31,7 +33,7 @@ def stop_started(connection, process):
         process.kill()
     connection.close()
     try:
-        process.wait(timeout=20)
+        wait_child(process, 20)
     except Exception:
         process.kill()
         process.wait()
