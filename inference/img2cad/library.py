@@ -10,8 +10,9 @@ bit-packed, xz-compressed: a third smaller than the npz's deflate), every progra
 zlib-compressed JSON, the object ids and styles, and the encoder's weights id (a library
 built with other features is refused).
 
-A photo's neighbours are ranked by the embedding's cosine similarity and, when the photo's
-object mask is known, by how well the best view of each silhouette bank matches it: both
+A photo's neighbours are ranked by the embedding's similarity (cosine, or minus the squared
+distance under the metric learned from shapes that the library may carry: library_metric) and,
+when the photo's object mask is known, by how well the best view of each silhouette bank matches it: both
 standardised over the library and summed with SHAPE_WEIGHT on the silhouette. On the
 benchmark the mask alone picked better tables and storage than the embedding, the
 embedding better chairs, and the sum better than either (docs/benchmarks.md).
@@ -41,12 +42,13 @@ WEIGHTS_DIR = os.path.join(os.path.dirname(os.path.abspath(__file__)), "weights"
 EMBED_BATCH = 32
 
 
-def framed(record):
-    """A record's frontal view cropped and scaled the way pre-processing frames a user's photo
-    (its exact mask gives the crop), so stored and queried embeddings see the object alike."""
+def framed(record, view=0):
+    """A record's view (the frontal one by default) cropped and scaled the way pre-processing
+    frames a user's photo (its exact mask gives the crop), so stored and queried embeddings see
+    the object alike."""
     from .server import preprocess
 
-    return preprocess.prepare(record.image(0), record.mask(0)).image
+    return preprocess.prepare(record.image(view), record.mask(view)).image
 
 
 class LibraryError(ValueError):
@@ -63,16 +65,29 @@ def shipped_path(category):
 class Neighbour:
     program: object  # metadata.candidate says it came from the library
     id: str
-    similarity: float  # the embedding's cosine similarity
+    similarity: float  # the embedding's similarity (see Library.similarity)
     view: object  # the bank's best viewpoint for the mask (fit.viewpoint numbers), None without a mask
 
 
 class Library:
-    def __init__(self, category, mean, axes, embeddings, silhouettes, blobs, ids, styles, encoder_id, meta):
+    def __init__(self, category, mean, axes, embeddings, silhouettes, blobs, ids, styles, encoder_id, meta,
+                 metric=None):
         self.category, self.mean, self.axes = category, mean, axes
         self.embeddings, self.silhouettes, self.blobs = embeddings, silhouettes, blobs
         self.ids, self.styles, self.encoder_id, self.meta = ids, styles, encoder_id, meta
         self._silhouette_counts = None
+        self.metric = None
+        if metric is not None:
+            self.set_metric(metric)
+
+    def set_metric(self, metric):
+        """Rank by minus the squared distance under `metric` (R, D), learned by library_metric."""
+        metric = np.asarray(metric, np.float32)
+        if metric.ndim != 2 or metric.shape[1] != self.embeddings.shape[1]:
+            raise ValueError("a metric of shape %s for embeddings of %d dimensions"
+                             % (metric.shape, self.embeddings.shape[1]))
+        self.metric = metric
+        self._mapped = self.embeddings.astype(np.float32) @ self.metric.T
 
     def __len__(self):
         return len(self.ids)
@@ -85,13 +100,20 @@ class Library:
     def scores(self, vector, mask=None):
         """Per program: the embedding's cosine similarity, and with a mask the silhouette IoU
         at its bank's best view and that view's index (else None, None)."""
-        similarity = self.embeddings.astype(np.float32) @ self.project(vector[None])[0]
+        similarity = self.similarity(self.project(vector[None])[0])
         if mask is None or not np.any(mask):
             return similarity, None, None
         if self._silhouette_counts is None:
             self._silhouette_counts = bank.counts(self.silhouettes)
         overlap = bank.ious(self.silhouettes, mask, self._silhouette_counts)
         return similarity, overlap.max(axis=1), overlap.argmax(axis=1)
+
+    def similarity(self, z):
+        """Of every program to a query `z` in the library's space: the cosine, or with a learned
+        metric minus the squared distance under it."""
+        if self.metric is None:
+            return self.embeddings.astype(np.float32) @ z
+        return -((self._mapped - self.metric @ z) ** 2).sum(axis=1)
 
     def nearest(self, vector, k=1, mask=None):
         """The k nearest Neighbours of an image embedding, nearest first; with the photo's
@@ -110,6 +132,7 @@ class Library:
     def save(self, path):
         offsets = np.cumsum([0] + [len(b) for b in self.blobs]).astype(np.int64)
         tmp = path + ".tmp.npz"
+        extra = {} if self.metric is None else {"metric": self.metric.astype(np.float32)}
         np.savez_compressed(tmp, mean=self.mean.astype(np.float32), axes=self.axes.astype(np.float16),
                             embeddings=self.embeddings.astype(np.float16),
                             silhouettes_xz=np.frombuffer(lzma.compress(self.silhouettes.tobytes()), np.uint8),
@@ -117,7 +140,8 @@ class Library:
                             blob=np.frombuffer(b"".join(self.blobs), np.uint8), offsets=offsets,
                             ids=np.array(self.ids), styles=np.array(self.styles),
                             meta=np.array(json.dumps(dict(self.meta, format=FORMAT, version=VERSION,
-                                                          category=self.category, encoder=self.encoder_id))))
+                                                          category=self.category, encoder=self.encoder_id))),
+                            **extra)
         os.replace(tmp, path)
 
 
@@ -137,7 +161,8 @@ def load(path):
                                    % (shape[1:],))
             silhouettes = np.frombuffer(lzma.decompress(z["silhouettes_xz"].tobytes()), np.uint8).reshape(shape)
             return Library(meta["category"], z["mean"], z["axes"].astype(np.float32), z["embeddings"], silhouettes,
-                           blobs, [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta)
+                           blobs, [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta,
+                           z["metric"] if "metric" in z.files else None)
     except (OSError, ValueError, KeyError, lzma.LZMAError) as e:
         if isinstance(e, LibraryError):
             raise
@@ -217,6 +242,59 @@ def main(args):
     return 0
 
 
+def learn_metric(args):
+    """`img2cad library metric --library FILE --library-data DIR… --queries DIR…`."""
+    from . import library_metric
+    from .clitools import Progress, command_line
+    from .features.efficientnet import Encoder
+
+    import torch
+
+    torch.manual_seed(args.seed)
+    try:
+        lib = load(args.library)
+        library_records = [r for root in args.library_data for r in dataset.records(root)]
+        queries = [r for root in args.queries for r in dataset.records(root, None, args.finished)]
+    except (LibraryError, dataset.DatasetError) as e:
+        print("error: %s" % e, file=sys.stderr)
+        return 1
+    if args.limit:
+        queries = queries[:args.limit]
+    encoder = Encoder(threads=args.threads)
+    if encoder.id != lib.encoder_id:
+        print("error: %s: built with image features %s, not the loaded encoder's %s"
+              % (args.library, lib.encoder_id, encoder.id), file=sys.stderr)
+        return 1
+    try:
+        bar = None
+
+        def progress(done, total):
+            nonlocal bar
+            bar = bar or Progress(total, 0, "objects")
+            bar.step()
+
+        pairs = library_metric.collect(lib, library_records, queries, encoder, args.seed, progress)
+        metric, report = library_metric.learn(pairs, lib.embeddings, steps=args.steps, seed=args.seed)
+    except ValueError as e:
+        print("error: %s" % e, file=sys.stderr)
+        return 1
+    lib.set_metric(metric)
+    lib.meta["metric"] = dict(report, queries=int(len(pairs["candidates"])), query_views=int(len(pairs["z"])),
+                              steps=args.steps, seed=args.seed, rank=int(metric.shape[0]),
+                              command=command_line(["img2cad", "library", "metric"], args,
+                                                   ("library", "library_data", "queries", "limit", "steps", "seed"),
+                                                   ("finished",)))
+    out = args.out or args.library
+    lib.save(out)
+    print("%s: metric learned from %d objects (%d views); validation, CD of the first candidate:"
+          % (out, len(pairs["candidates"]), len(pairs["z"])), file=sys.stderr)
+    for view, row in sorted(report["views"].items()):
+        print("  view %s (%d objects): cosine %.4f, metric %.4f, best candidate %.4f" % (
+            view, row["objects"], row["cd_first_by_cosine"], row["cd_first_by_metric"], row["cd_best_candidate"]),
+            file=sys.stderr)
+    return 0
+
+
 def add_parser(sub):
     p = sub.add_parser("library", help="the retrieval library of training programs and their image embeddings")
     psub = p.add_subparsers(dest="action", required=True)
@@ -228,4 +306,18 @@ def add_parser(sub):
                    help="take the finished samples of datasets still being made in shards (no manifest yet)")
     b.add_argument("--out", default=None, metavar="FILE", help="default: the shipped weights/library-<category>.npz")
     b.add_argument("--threads", type=int, default=None)
-    p.set_defaults(run=main)
+    b.set_defaults(run=main)
+    m = psub.add_parser("metric", help="learn the library's distance from shapes: photos of other objects, from "
+                                       "every side, ranked against the library's programs by Chamfer distance")
+    m.add_argument("--library", required=True, metavar="FILE", help="the library to give a metric")
+    m.add_argument("--library-data", action="append", required=True, metavar="DIR",
+                   help="the dataset(s) the library was built from, for its programs' surface points (repeatable)")
+    m.add_argument("--queries", action="append", required=True, metavar="DIR",
+                   help="a dataset of other objects, every view used (repeatable)")
+    m.add_argument("--finished", action="store_true", help="take the finished samples of --queries still being made")
+    m.add_argument("--limit", type=int, default=None, help="at most this many query objects")
+    m.add_argument("--steps", type=int, default=1500)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--out", default=None, metavar="FILE", help="default: overwrite --library")
+    m.add_argument("--threads", type=int, default=None)
+    m.set_defaults(run=learn_metric)
