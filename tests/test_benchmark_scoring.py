@@ -96,3 +96,28 @@ def test_the_mean_template_averages_the_programs_of_the_most_frequent_structure(
     assert ext.profile.outer.start == pytest.approx((-250.0, -250.0))
     with pytest.raises(ValueError, match="needs training programs"):
         baselines.mean_template([])
+
+
+def test_the_benchmark_scores_the_first_candidate_that_builds_as_the_server_keeps(monkeypatch):
+    from img2cad import kernel
+    from img2cad.benchmark import run
+
+    real_build = kernel.build
+
+    def build(prog):
+        if prog.metadata.get("note") == "broken":
+            raise kernel.KernelError("object", "fusing the parts gave volume 0 mm^3")
+        return real_build(prog)
+
+    monkeypatch.setattr(kernel, "build", build)
+    good, other = slab_program(400.0, 20.0), slab_program(300.0, 20.0)
+    broken = program.Program("table", good.parts, good.symmetry, {"note": "broken"})
+    mesh = meshes.tessellate(real_build(good)).mesh
+    points = mesh.sample(2000)
+    ref = scoring.Reference(mesh, points, np.zeros(len(points), int), ("top",))
+    prog, row, _, unbuilt = run._first_that_builds([broken, good, other], ref)
+    assert prog is good and row["ok"] and unbuilt == 1 and row["cd"] < scoring.score(other, ref)[0]["cd"]
+    prog, row, part_mesh, unbuilt = run._first_that_builds([broken], ref)
+    assert prog is broken and not row["ok"] and "fusing" in row["error"] and part_mesh is None and unbuilt == 0
+    prog, row, _, _ = run._first_that_builds([], ref)
+    assert prog is None and row == {"ok": False, "error": "no program"}

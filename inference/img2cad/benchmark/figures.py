@@ -55,11 +55,12 @@ def grid(results, records_by_id, path):
         draw.text((TILE + 4, y + 2), result["id"], fill=(90, 90, 90))
         for k, method in enumerate(columns):
             data = result["programs"].get(method)
-            if data is not None:
+            if data is not None and result["rows"][method]["frontal"].get("ok"):
                 sheet.paste(_render(program.from_dict(data)), ((2 + k) * TILE, y))
-                cd = result["rows"][method]["frontal"].get("cd")
-                draw.text(((2 + k) * TILE + 4, y + TILE - 14), "CD %.3f" % cd if cd is not None else "failed",
+                draw.text(((2 + k) * TILE + 4, y + TILE - 14), "CD %.3f" % result["rows"][method]["frontal"]["cd"],
                           fill=(0, 0, 0))
+            elif data is not None:
+                draw.text(((2 + k) * TILE + 4, y + TILE // 2), "does not build", fill=(200, 0, 0))
             else:
                 draw.text(((2 + k) * TILE + 4, y + TILE // 2), "no program", fill=(200, 0, 0))
     _save(sheet, path, format="JPEG", quality=90)

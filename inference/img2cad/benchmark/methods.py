@@ -164,7 +164,9 @@ class Predictor:
         return dataclasses.replace(base, **changes)
 
     def predict(self, method, view):
-        """(program or None, structure it used or None, seconds, predicted structure?, note)."""
+        """(programs in rank order, possibly none; the structure the first used or None; seconds;
+        predicted structure?; note). The benchmark scores the first that builds, as the server
+        keeps the first candidate its kernel child can build."""
         from .. import pipeline
 
         cat = self.record.category
@@ -172,20 +174,20 @@ class Predictor:
         mask = prepared.mask if prepared.found else None
         start = time.perf_counter()
         if method == "ground-truth":
-            return self.record.program(), self.truth, 0.0, False, None
+            return [self.record.program()], self.truth, 0.0, False, None
         if method in ("retrieval", "retrieval-fit"):
             vector = self.models.embed([prepared.image])[0]
             found = self.plan.retrieval[cat].nearest(vector, 1 if method == "retrieval" else RETRIEVED)
             if method == "retrieval":
                 prog, source = found[0]
-                return prog, structure.structure_of(prog), seconds + time.perf_counter() - start, True, \
+                return [prog], structure.structure_of(prog), seconds + time.perf_counter() - start, True, \
                     "training object " + source
             candidates = [pipeline.Candidate(prog, "retrieval", -k) for k, (prog, _) in enumerate(found)]
             return self._ranked(candidates, mask, start, seconds)
         if method in ("template", "template-fit"):
             prog = self.plan.templates[cat]
             if method == "template":
-                return prog, structure.structure_of(prog), 0.0, True, None
+                return [prog], structure.structure_of(prog), 0.0, True, None
             return self._ranked([pipeline.Candidate(prog, "template", 0.0)], mask, start, seconds)
         if method in ABLATIONS:
             return self._ablation(method, prepared.image, start, seconds)
@@ -201,21 +203,20 @@ class Predictor:
         try:
             ranked, report = pipeline.predict(self.models.core, prepared.image, mask, options, given=given)
         except (program.ProgramError, ValueError) as e:
-            return None, None, seconds + time.perf_counter() - start, given is None, str(e)
+            return [], None, seconds + time.perf_counter() - start, given is None, str(e)
         note = "; ".join(report["dropped"] + report["notes"]) or None
         elapsed = seconds + time.perf_counter() - start
         if not ranked:
-            return None, None, elapsed, given is None, note
-        prog = ranked[0].program
-        return prog, structure.structure_of(prog), elapsed, given is None, note
+            return [], None, elapsed, given is None, note
+        return [c.program for c in ranked], structure.structure_of(ranked[0].program), elapsed, given is None, note
 
     def _ranked(self, candidates, mask, start, seconds):
         from .. import pipeline
 
         candidates = [pipeline.repaired(c) for c in candidates]
         ranked = pipeline.rank(candidates, mask, self.plan.fit)
-        prog = ranked[0].program
-        return prog, structure.structure_of(prog), seconds + time.perf_counter() - start, True, None
+        return [c.program for c in ranked], structure.structure_of(ranked[0].program), \
+            seconds + time.perf_counter() - start, True, None
 
     def _ablation(self, method, image, start, seconds):
         struct, struct_seconds, predicted = self.structure(image, 0)
@@ -227,8 +228,7 @@ class Predictor:
             progs, note = [], str(e)
         else:
             note = "; ".join(assembler.last_report.get("dropped", ())) or None
-        return (progs[0] if progs else None), struct, seconds + struct_seconds + time.perf_counter() - start, \
-            predicted, note
+        return progs, struct, seconds + struct_seconds + time.perf_counter() - start, predicted, note
 
     def structure(self, image, view):
         """(structure, seconds stage 1 took, predicted?)."""

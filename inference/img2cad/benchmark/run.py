@@ -56,8 +56,11 @@ def _run_object(record, models):
         if not methods.available(method, record.category, plan):
             continue
         for view in methods.views_of(method, plan, len(record.images)):
-            prog, struct, seconds, predicted, note = predictor.predict(method, view)
-            row, part_mesh = scoring.score(prog, ref)
+            programs, struct, seconds, predicted, note = predictor.predict(method, view)
+            prog, row, part_mesh, unbuilt = _first_that_builds(programs, ref)
+            if unbuilt:
+                struct = structure.structure_of(prog) if prog is not None else struct
+                note = "; ".join(filter(None, [note, "%d candidate(s) ranked before it did not build" % unbuilt]))
             row["seconds"] = round(seconds, 4)
             meta = prog.metadata if prog is not None else {}
             if "iou" in meta.get("fit", {}):
@@ -79,6 +82,18 @@ def _run_object(record, models):
     if len(img2cad_meshes) == 2:
         out["view_cd"] = metrics.chamfer_paper(img2cad_meshes[0], img2cad_meshes[1], scoring.SEED)
     return out
+
+
+def _first_that_builds(programs, ref):
+    """(program, scores, part mesh, how many before it did not build): the first of `programs`
+    that builds, else the first's failure (no program: scored as such)."""
+    first = None
+    for k, prog in enumerate(programs):
+        row, part_mesh = scoring.score(prog, ref)
+        if row["ok"]:
+            return prog, row, part_mesh, k
+        first = first or (prog, row, part_mesh, 0)
+    return first or (None,) + scoring.score(None, ref) + (0,)
 
 
 _MODELS = None
