@@ -98,7 +98,7 @@ class Library:
         return z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-12)
 
     def scores(self, vector, mask=None):
-        """Per program: the embedding's cosine similarity, and with a mask the silhouette IoU
+        """Per program: the embedding's similarity (see similarity), and with a mask the silhouette IoU
         at its bank's best view and that view's index (else None, None)."""
         similarity = self.similarity(self.project(vector[None])[0])
         if mask is None or not np.any(mask):
@@ -248,11 +248,9 @@ def learn_metric(args):
     from .clitools import Progress, command_line
     from .features.efficientnet import Encoder
 
-    import torch
-
-    torch.manual_seed(args.seed)
+    encoder = Encoder(threads=args.threads)
     try:
-        lib = load(args.library)
+        lib = load_checked(args.library, encoder.id)
         library_records = [r for root in args.library_data for r in dataset.records(root)]
         queries = [r for root in args.queries for r in dataset.records(root, None, args.finished)]
     except (LibraryError, dataset.DatasetError) as e:
@@ -260,11 +258,6 @@ def learn_metric(args):
         return 1
     if args.limit:
         queries = queries[:args.limit]
-    encoder = Encoder(threads=args.threads)
-    if encoder.id != lib.encoder_id:
-        print("error: %s: built with image features %s, not the loaded encoder's %s"
-              % (args.library, lib.encoder_id, encoder.id), file=sys.stderr)
-        return 1
     try:
         bar = None
 
