@@ -59,7 +59,7 @@ def _run_object(record, models):
             programs, struct, seconds, predicted, note = predictor.predict(method, view)
             prog, row, part_mesh, unbuilt = _first_that_builds(programs, ref)
             if unbuilt:
-                struct = structure.structure_of(prog) if prog is not None else struct
+                struct = structure.structure_of(prog)  # a later candidate built: score its structure
                 note = "; ".join(filter(None, [note, "%d candidate(s) ranked before it did not build" % unbuilt]))
             row["seconds"] = round(seconds, 4)
             meta = prog.metadata if prog is not None else {}
