@@ -6,6 +6,7 @@ placement hold exactly the numbers of the program. The columns of R are the
 plane's local x axis, local y axis and normal.
 """
 
+import functools
 import math
 
 Vector = tuple  # (x, y, z)
@@ -49,8 +50,10 @@ def from_columns(x, y, z):
     return tuple((x[i], y[i], z[i]) for i in range(3))
 
 
+@functools.lru_cache(maxsize=4096)
 def ypr_matrix(yaw, pitch, roll):
-    """FreeCAD's App.Rotation(yaw, pitch, roll) as a matrix."""
+    """FreeCAD's App.Rotation(yaw, pitch, roll) as a matrix (cached: measures such as
+    program.extrusion_corners ask for every corner of every part, and a program has few planes)."""
     return matmul(rot_z(yaw), matmul(rot_y(pitch), rot_x(roll)))
 
 

@@ -48,6 +48,16 @@ def test_the_camera_search_finds_the_view_of_a_mask():
     assert abs(view[1] - 25.0) < 10.0
 
 
+def test_a_coarse_screen_searched_on_finds_the_camera_as_well_as_the_full_search():
+    prog = styled("chair", "dining")
+    mask = photo_mask(prog, azimuth=-35.0, elevation=18.0)
+    start = [np.array([-20.0, 30.0, 40.0, 0.0, 0.0, 0.0])]  # a library bank's view: near, not on
+    full, _ = fitting.screen(prog, mask, start)
+    coarse, view = fitting.screen(prog, mask, start, coarse=True)
+    refined, _ = fitting.refined(prog, mask, view)
+    assert coarse <= refined and refined >= full - 0.01
+
+
 @pytest.mark.parametrize("category, style", [("table", "dining"), ("storagefurniture", "bookcase")])
 def test_a_stretched_object_is_fitted_back_towards_the_shape_that_drew_the_mask(category, style):
     truth = styled(category, style)
@@ -107,13 +117,15 @@ def test_candidates_are_ranked_by_how_well_they_fit_and_say_so():
     mask = photo_mask(truth)
     ranked = pipeline.rank([pipeline.Candidate(wrong, "library", 0.0), pipeline.Candidate(truth, "library", -1.0)],
                            mask, "fast")
-    assert ranked[0].program.parts == truth.parts  # the prior choice gave way to a clearly better silhouette
+    assert ranked[0].program.parts == truth.parts  # the prior choice gave way to a better silhouette
     fit = ranked[0].program.metadata["fit"]
-    assert fit["status"] == "screened" and fit["iou"] > ranked[1].program.metadata["fit"]["iou"] + pipeline.CHALLENGER_MARGIN
+    assert fit["status"] == "screened" and fit["iou"] > ranked[1].program.metadata["fit"]["iou"]
     assert ranked[0].score >= ranked[1].score
-    close = pipeline.rank([pipeline.Candidate(truth, "library", 0.0), pipeline.Candidate(stretched(truth, (0.02, 0, 0)),
-                                                                                         "library", -1.0)], mask, "fast")
-    assert close[0].program.parts == truth.parts  # a near tie keeps the prior choice
+    close = pipeline.rank([pipeline.Candidate(stretched(truth, (0.03, 0, 0)), "library", 0.0),
+                           pipeline.Candidate(truth, "library", -1.0)], mask, "fast")
+    assert close[0].program.parts == truth.parts  # a slightly better silhouette wins too: no bonus for the prior
+    first, second = pipeline.Candidate(truth, "library", 0.0), pipeline.Candidate(truth, "library", -1.0)
+    assert pipeline.rank([first, second], mask, "fast")[0] is first  # an exact tie keeps the prior order
     full = pipeline.rank([pipeline.Candidate(stretched(truth, (0.3, 0, 0)), "library", 0.0)], mask, "full")
     assert full[0].program.metadata["fit"]["status"] == "fitted"
     assert full[0].program.metadata["fit"]["iou"] >= full[0].program.metadata["fit"]["start_iou"] + pipeline.FIT_GAIN

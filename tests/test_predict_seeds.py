@@ -72,3 +72,12 @@ def test_the_photos_object_mask_is_the_same_on_every_call():
     cv2.kmeans(np.random.default_rng(0).random((50, 2), dtype=np.float32), 3, None,
                (cv2.TERM_CRITERIA_MAX_ITER, 5, 0), 1, cv2.KMEANS_RANDOM_CENTERS)
     assert np.array_equal(preprocess.object_mask(rgb), first)
+
+
+def test_only_the_best_candidates_are_regularised_as_many_as_asked(photo):
+    """Regularising costs up to 0.5 s a program: only those a caller may build are done."""
+    options = core.Options(category="storagefurniture", sources=("library",), retrieved=4, regularise=2)
+    models = core.Models(pipeline.predictor_loader(None), pipeline.assembler_loader(None))  # with the library
+    ranked, report = core.predict(models, photo.image, photo.mask, options)
+    assert ["regularised" in c.program.metadata for c in ranked] == [True, True, False, False]
+    assert report["seconds"]["regularise"] > 0

@@ -10,7 +10,7 @@ Stage 2's samples have their contacts repaired (fit.contacts); the library's pro
 the generator's own and touch already (repair changed none of 152 sampled). The prior order
 is the nearest library program, stage 2's samples, then the other library programs. With
 `fit` on, each is drawn against the photo's object mask from its best camera (the screen)
-and the order is revised by mask IoU (`rank`); fit full also fits the best one's camera and
+and ranked by mask IoU (`rank`); fit full also fits the best one's camera and
 attributes (fit.fitting). `metadata.fit` records the IoU, the camera and what was done; with `fit` off,
 or without a mask, the prior order stands and `metadata.fit.status` says why.
 
@@ -32,17 +32,17 @@ from .fit import contacts, fitting, viewpoint
 from .stage2 import TEMPERATURE
 
 FIT_MODES = ("off", "fast", "full")  # fast: screen and rank; full: also fit the best candidate's attributes
-CHALLENGER_MARGIN = 0.08  # mask IoU another candidate needs over the prior choice to replace it
 FIT_GAIN = 0.02  # mask IoU an attribute fit must gain to be kept
 REGULARISE_MARGIN = 0.01  # mask IoU regularising may lose before the unregularised program is kept
 SOURCES = ("structure", "library", "library-structure")
+REFINED = 4  # the best of the coarse screen whose camera search goes on to fitting.PATTERN_MIN_STEP
 
 
 @dataclass
 class Options:
     category: str = "auto"
     structures: int = 1  # stage-2 samples of stage 1's structures: one from each of the best, the rest from the best
-    retrieved: int = 8  # nearest library programs
+    retrieved: int = 16  # nearest library programs
     restructured: int = 2  # of those, how many have their structure sampled by stage 2
     steps: int = 32
     guidance: bool = True
@@ -51,7 +51,8 @@ class Options:
     fit: str = "fast"
     fitted: int = 1  # candidates (best screened first) whose attributes mode full fits
     sources: tuple = SOURCES
-    regularise: bool = True  # regularise the returned programs (freecad_img2cad.regularise); off: as fitted
+    regularise: int = 1  # the best this many are regularised (freecad_img2cad.regularise; 0: none): those a
+    # caller builds first. The rest come as fitted: at 0.05-0.5 s a program, all would cost more than the rest
 
 
 @dataclass
@@ -179,19 +180,21 @@ def predict(models, image, mask, options, progress=None, check=None, given=None)
     if options.regularise:
         with timer("regularise"):
             target = fitting.target(mask) if mask is not None and mask.any() and options.fit != "off" else None
-            ranked = [regularised(c, target, check) for c in ranked]
+            ranked = [regularised(c, target, check) if k < options.regularise else c for k, c in enumerate(ranked)]
     return ranked, report
 
 
 def rank(candidates, mask, mode, fitted=1, check=None, progress=None, seed=0):
-    """The candidates ordered by how well they fit `mask`. Each is screened: drawn from its best
-    camera and scored by mask IoU. The first candidate is the prior choice (the nearest library
-    program, else stage 1's best) and another one replaces it only when its silhouette is
-    better by CHALLENGER_MARGIN: on our benchmark a silhouette from one view, against a
-    mask found by GrabCut, picks worse among similar programs than the image embedding does,
-    and better among dissimilar ones. Mode full then fits the best `fitted` (camera and
-    attributes, fit.fitting, the k-th best with seed + k), kept when the IoU gains FIT_GAIN.
-    Mode off, or no mask, keeps the order and says so in each program's metadata.fit."""
+    """The candidates ordered by how well they fit `mask`: each is screened (drawn from its best
+    camera and scored by mask IoU) and the best IoU goes first, exact ties in the prior order.
+    The screen's camera search stops at a coarse step and only the best REFINED search on (on 78
+    photo views of objects the library does not hold it picked as well as the full search, in 0.7
+    of the time). The prior choice gets no bonus: on 750 photo views per category of such
+    objects, the best IoU of the library's 16 nearest picked programs nearer the truth than the
+    nearest by embedding and silhouette, with or without a margin for it
+    (benchmarks/bench_selection.py, docs/benchmarks.md). Mode full then fits the best `fitted`
+    (camera and attributes, fit.fitting, the k-th best with seed + k), kept when the IoU gains
+    FIT_GAIN. Mode off, or no mask, keeps the order and says so in each program's metadata.fit."""
     progress = progress or (lambda *a, **k: None)
     if mode == "off" or mask is None or not mask.any():
         status = "off" if mode == "off" else "unfitted: the photo has no object mask"
@@ -202,11 +205,13 @@ def rank(candidates, mask, mode, fitted=1, check=None, progress=None, seed=0):
     view = None
     for k, c in enumerate(candidates):
         starts = [np.asarray(c.view, float)] if c.view is not None else viewpoint.around(view)
-        iou, found = fitting.screen(c.program, target, starts, check)
+        iou, found = fitting.screen(c.program, target, starts, check, coarse=True)
         view = view if view is not None else found
-        c.score = iou - (CHALLENGER_MARGIN if k else 0.0)
-        _mark(c, {"status": "screened", "mode": mode, "iou": round(iou, 4), "camera": [round(float(v), 4) for v in found]})
+        _screened(c, mode, iou, found)
         progress("fit", 0.5 + 0.3 * (k + 1) / len(candidates), "screened %d of %d" % (k + 1, len(candidates)))
+    candidates.sort(key=lambda c: -c.score)
+    for c in candidates[:REFINED]:
+        _screened(c, mode, *fitting.refined(c.program, target, np.asarray(c.program.metadata["fit"]["camera"]), check))
     candidates.sort(key=lambda c: -c.score)
     if mode == "full":
         for k, c in enumerate(candidates[:fitted]):
@@ -297,6 +302,12 @@ def regularised(candidate, target=None, check=None):
 
 def _with_metadata(prog, metadata):
     return program.Program(prog.category, prog.parts, prog.symmetry, dict(metadata))
+
+
+def _screened(candidate, mode, iou, view):
+    candidate.score = iou
+    _mark(candidate, {"status": "screened", "mode": mode, "iou": round(iou, 4),
+                      "camera": [round(float(v), 4) for v in view]})
 
 
 def _mark(candidate, fit):

@@ -31,6 +31,7 @@ SIDE = 128  # px: the mask and the silhouettes are compared at this size
 PRIOR_WEIGHT = 0.05  # IoU traded for one standard deviation of mean move
 PATTERN_STEPS = (16.0, 8.0, 8.0)  # first pattern-search steps of azimuth, elevation, fov (deg)
 PATTERN_MIN_STEP = 1.0
+COARSE_MIN_STEP = 4.0  # a coarse screen stops here; pipeline.rank refines only its best few to PATTERN_MIN_STEP
 SEARCH_KEEP = 2  # grid starts that the pattern search improves
 BUDGETS = {"fast": 160, "full": 480}  # CMA-ES evaluations per fitted candidate
 POPULATION = 12
@@ -122,17 +123,17 @@ class Problem:
         prior = float(np.mean(moved ** 2)) if len(moved) else 0.0
         return (1.0 - self.score(view, moved * self.sigmas)) + PRIOR_WEIGHT * prior
 
-    def camera_search(self, starts=None):
+    def camera_search(self, starts=None, steps=PATTERN_STEPS, min_step=PATTERN_MIN_STEP):
         """The viewpoint whose silhouette of the unmoved candidate best covers the mask: the
-        best SEARCH_KEEP starts, each improved by a pattern search with shrinking steps."""
+        best SEARCH_KEEP starts, each improved by a pattern search whose `steps` halve down to `min_step`."""
         scored = sorted(((self.score(v), tuple(v)) for v in (starts or viewpoint.grid())), reverse=True)
-        found = [self._pattern(np.array(view), value) for value, view in scored[:SEARCH_KEEP]]
+        found = [self._pattern(np.array(view), value, steps, min_step) for value, view in scored[:SEARCH_KEEP]]
         best, best_iou = max(found, key=lambda f: f[1])
         return best, best_iou
 
-    def _pattern(self, best, best_iou):
-        steps = list(PATTERN_STEPS)
-        while max(steps) >= PATTERN_MIN_STEP:
+    def _pattern(self, best, best_iou, steps, min_step):
+        steps = list(steps)
+        while max(steps) >= min_step:
             moved = False
             for axis in range(3):
                 for sign in (1.0, -1.0):
@@ -213,7 +214,14 @@ def fit(prog, mask, mode="fast", starts=None, check=None, seed=0):
                                                                      evaluations=moved.evaluations)
 
 
-def screen(prog, mask, starts=None, check=None):
+def screen(prog, mask, starts=None, check=None, coarse=False):
     """(IoU, viewpoint) of the candidate as it is, under its best camera from `starts` (None:
-    the whole grid): the cheap first pass that decides which candidates are worth a full fit."""
-    return Problem(prog, mask, check).camera_search(starts)[::-1]
+    the whole grid): the cheap first pass that decides which candidates are worth a full fit.
+    `coarse` stops the camera search at COARSE_MIN_STEP."""
+    return Problem(prog, mask, check).camera_search(starts, min_step=COARSE_MIN_STEP if coarse else PATTERN_MIN_STEP)[::-1]
+
+
+def refined(prog, mask, view, check=None):
+    """screen() from a coarse screen's `view`, its search going on from COARSE_MIN_STEP / 2."""
+    steps = tuple(s * COARSE_MIN_STEP / (2.0 * PATTERN_STEPS[0]) for s in PATTERN_STEPS)
+    return Problem(prog, mask, check).camera_search([view], steps)[::-1]

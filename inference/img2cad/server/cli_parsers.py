@@ -55,8 +55,9 @@ def add_parsers(sub):
         p.add_argument("--fit", default="fast", choices=("off", "fast", "full"),
                        help="fit each candidate's camera and attributes to the photo's object mask and keep the best "
                             "(default %(default)s; off: stage 1's order, unchecked)")
-        p.add_argument("--retrieved", type=int, default=8,
-                       help="nearest library programs added to the candidates (default %(default)s; 0: none)")
+        p.add_argument("--retrieved", type=int, default=None,
+                       help="nearest library programs added to the candidates (default: the server's, "
+                            "img2cad.pipeline.Options; 0: none)")
         p.add_argument("--known-dimension", metavar="TEXT", help='real size, e.g. "seat height 450 mm"')
         p.add_argument("--server", metavar="ADDRESS", help="server address (default: the running one, else start one)")
         p.add_argument("--token-file", metavar="PATH", help="token file of --server")
