@@ -202,16 +202,17 @@ def rank(candidates, mask, mode, fitted=1, check=None, progress=None, seed=0):
             _mark(c, {"status": status, "mode": mode})
         return candidates
     target = fitting.target(mask)
-    view = None
+    view, screened = None, []
     for k, c in enumerate(candidates):
         starts = [np.asarray(c.view, float)] if c.view is not None else viewpoint.around(view)
         iou, found = fitting.screen(c.program, target, starts, check, coarse=True)
         view = view if view is not None else found
         _screened(c, mode, iou, found)
+        screened.append((c, found))
         progress("fit", 0.5 + 0.3 * (k + 1) / len(candidates), "screened %d of %d" % (k + 1, len(candidates)))
-    candidates.sort(key=lambda c: -c.score)
-    for c in candidates[:REFINED]:
-        _screened(c, mode, *fitting.refined(c.program, target, np.asarray(c.program.metadata["fit"]["camera"]), check))
+    screened.sort(key=lambda pair: -pair[0].score)
+    for c, found in screened[:REFINED]:
+        _screened(c, mode, *fitting.refined(c.program, target, found, check))
     candidates.sort(key=lambda c: -c.score)
     if mode == "full":
         for k, c in enumerate(candidates[:fitted]):

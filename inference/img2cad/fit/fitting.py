@@ -218,7 +218,8 @@ def screen(prog, mask, starts=None, check=None, coarse=False):
     """(IoU, viewpoint) of the candidate as it is, under its best camera from `starts` (None:
     the whole grid): the cheap first pass that decides which candidates are worth a full fit.
     `coarse` stops the camera search at COARSE_MIN_STEP."""
-    return Problem(prog, mask, check).camera_search(starts, min_step=COARSE_MIN_STEP if coarse else PATTERN_MIN_STEP)[::-1]
+    min_step = COARSE_MIN_STEP if coarse else PATTERN_MIN_STEP
+    return Problem(prog, mask, check).camera_search(starts, min_step=min_step)[::-1]
 
 
 def refined(prog, mask, view, check=None):

@@ -149,7 +149,7 @@ class Pipeline:
             category=options["category"], structures=options["candidates"], retrieved=options["retrieved"],
             steps=options["steps"], guidance=options["guidance"], temperature=options["temperature"],
             seed=options["seed"] + RESAMPLE_SEED_STRIDE * attempt, fit=options["fit"],
-            regularise=max(core.Options.regularise, options["keep"]))  # every candidate it may build
+            regularise=options["keep"])  # every candidate it may build
 
         def progress(stage, fraction, message, **extra):
             job.notify(dict({"stage": stage, "fraction": round(0.05 + 0.65 * fraction, 4), "message": message}, **extra))
