@@ -152,3 +152,36 @@ def test_a_library_is_built_from_the_finished_samples_of_a_dataset_still_being_m
     built = library.load(out)
     assert built.ids == [r.id for r in finished]
     assert built.meta["command"].endswith("--finished")
+
+
+def test_a_grown_library_keeps_the_embedding_space_and_metric_of_its_basis(chairs):
+    """`--basis`: a library built from more data ranks the programs they share exactly as the
+    old one did (same PCA space, same learned metric); without it, its own PCA is fitted."""
+    records = [r for r in dataset.records(chairs) if not dataset.is_heldout(r)]
+    encoder = ColourEncoder()
+    small = library.build(records[:5], encoder, "chair")
+    small.set_metric(np.random.default_rng(0).normal(size=(3, small.embeddings.shape[1])))
+    small.meta["metric"] = {"seed": 0}
+    grown = library.build(records, encoder, "chair", basis=small)
+    assert len(grown) > len(small)
+    assert np.array_equal(grown.mean, small.mean) and np.array_equal(grown.axes, small.axes)
+    assert np.array_equal(grown.metric, small.metric) and grown.meta["metric"] == {"seed": 0}
+    query = small.project(encoder.embed([library.framed(records[-1])]))[0]
+    shared = [grown.ids.index(i) for i in small.ids]
+    assert np.allclose(grown.similarity(query)[shared], small.similarity(query))
+    assert library.build(records, encoder, "chair").metric is None
+
+
+def test_a_basis_of_another_category_or_none_at_all_is_refused(chairs, tmp_path, capsys):
+    from img2cad.features.efficientnet import Encoder
+
+    tables = library.build([r for r in dataset.records(chairs) if not dataset.is_heldout(r)], ColourEncoder(), "chair")
+    tables.category, tables.encoder_id = "table", Encoder(threads=1).id
+    basis = str(tmp_path / "library-table.npz")
+    tables.save(basis)
+    out = tmp_path / "grown.npz"
+    assert run_cli(["library", "build", "--data", chairs, "--basis", basis, "--out", str(out)]) == 1
+    assert "a table library, not chair" in capsys.readouterr().err
+    assert run_cli(["library", "build", "--data", chairs, "--basis", str(tmp_path / "none.npz"), "--out", str(out)]) == 1
+    assert "no retrieval library" in capsys.readouterr().err
+    assert not out.exists()

@@ -186,8 +186,11 @@ def load_checked(path, encoder_id):
     return lib
 
 
-def build(records, encoder, category, progress=None):
-    """A Library of the records' frontal views and silhouette banks (held-out styles left out)."""
+def build(records, encoder, category, progress=None, basis=None):
+    """A Library of the records' frontal views and silhouette banks (held-out styles left out).
+    `basis`: a Library whose embedding space (PCA mean and axes) and learned metric the new one
+    takes over instead of its own PCA, so a library grown from more data keeps the distance
+    learned for the old one (a metric is learned on one basis and means nothing on another)."""
     kept = [r for r in records if r.category == category and not dataset.is_heldout(r) and r.images]
     if not kept:
         raise ValueError("no %s objects outside the held-out styles to build a library from" % category)
@@ -199,15 +202,21 @@ def build(records, encoder, category, progress=None):
         if progress:
             progress(min(i + EMBED_BATCH, len(kept)), len(kept))
     vectors = np.concatenate(vectors).astype(np.float32)
-    mean = vectors.mean(axis=0)
-    _, _, vt = np.linalg.svd(vectors - mean, full_matrices=False)
-    axes = vt[:min(PCA_DIMS, len(vt))].astype(np.float16).astype(np.float32)
+    if basis is None:
+        mean = vectors.mean(axis=0)
+        _, _, vt = np.linalg.svd(vectors - mean, full_matrices=False)
+        axes = vt[:min(PCA_DIMS, len(vt))].astype(np.float16).astype(np.float32)
+    else:
+        mean, axes = basis.mean, basis.axes
     lib = Library(category, mean, axes, None, np.stack(silhouettes), [], [r.id for r in kept],
                   [r.style for r in kept], encoder.id, {})
     lib.embeddings = lib.project(vectors).astype(np.float16)
     lib.blobs = [zlib.compress(program.dumps(p).encode("utf-8"), 9) for p in programs]
     lib.meta = {"objects": len(kept), "styles": sorted(set(lib.styles)),
                 "heldout_styles_excluded": list(dataset.HELDOUT_STYLES.get(category, ()))}
+    if basis is not None and basis.metric is not None:
+        lib.set_metric(basis.metric)
+        lib.meta["metric"] = basis.meta.get("metric", {})
     return lib
 
 
@@ -227,15 +236,26 @@ def main(args):
         print("error: --data must hold one category, found %s" % (", ".join(categories) or "no objects"),
               file=sys.stderr)
         return 1
+    encoder = Encoder(threads=args.threads)
     try:
-        lib = build(records, Encoder(threads=args.threads), categories[0],
-                    lambda done, total: print("\rembedding and drawing %d/%d" % (done, total), end="", file=sys.stderr))
+        basis = None if args.basis is None else load_checked(args.basis, encoder.id)
+    except LibraryError as e:
+        print("error: --basis %s" % e, file=sys.stderr)
+        return 1
+    if basis is not None and basis.category != categories[0]:
+        print("error: --basis %s: a %s library, not %s" % (args.basis, basis.category, categories[0]), file=sys.stderr)
+        return 1
+    try:
+        lib = build(records, encoder, categories[0],
+                    lambda done, total: print("\rembedding and drawing %d/%d" % (done, total), end="", file=sys.stderr),
+                    basis)
     except ValueError as e:
         print("\nerror: %s" % e, file=sys.stderr)
         return 1
     out = args.out or shipped_path(categories[0])
     lib.meta["command"] = ("img2cad library build " + " ".join("--data %s" % d for d in args.data)
-                           + " --split %s" % args.split + (" --finished" if args.finished else ""))
+                           + " --split %s" % args.split + (" --finished" if args.finished else "")
+                           + ("" if basis is None else " --basis %s" % args.basis))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     lib.save(out)
     print("\n%s: %d %s programs (%s)" % (out, len(lib), categories[0], ", ".join(lib.meta["styles"])), file=sys.stderr)
@@ -298,6 +318,9 @@ def add_parser(sub):
     b.add_argument("--finished", action="store_true",
                    help="take the finished samples of datasets still being made in shards (no manifest yet)")
     b.add_argument("--out", default=None, metavar="FILE", help="default: the shipped weights/library-<category>.npz")
+    b.add_argument("--basis", default=None, metavar="FILE",
+                   help="a library of the same category whose embedding space and learned metric to keep "
+                        "(growing a library without learning its metric again)")
     b.add_argument("--threads", type=int, default=None)
     b.set_defaults(run=main)
     m = psub.add_parser("metric", help="learn the library's distance from shapes: photos of other objects, from "
