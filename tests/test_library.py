@@ -185,3 +185,27 @@ def test_a_basis_of_another_category_or_none_at_all_is_refused(chairs, tmp_path,
     assert run_cli(["library", "build", "--data", chairs, "--basis", str(tmp_path / "none.npz"), "--out", str(out)]) == 1
     assert "no retrieval library" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_a_program_is_as_near_as_its_nearest_view(tmp_path):
+    """--views all: a photo that looks like one program's second view finds that program, through
+    a save and a load, with the metric as without it; the frontal-only library has no such rows."""
+    root = generate_dataset(str(tmp_path / "chair"), "chair", 6, seed=4, views=2)
+    records = [r for r in dataset.records(root) if not dataset.is_heldout(r)]
+    encoder = ColourEncoder()
+    lib = library.build(records, encoder, "chair", views="all")
+    assert lib.view_owners.tolist() == list(range(len(records))) and lib.meta["other_views"] == len(records)
+    assert library.build(records, encoder, "chair").view_embeddings is None
+    path = str(tmp_path / "library-chair.npz")
+    lib.save(path)
+    loaded = library.load(path)
+    assert np.array_equal(loaded.view_owners, lib.view_owners)
+    side = [encoder.embed([library.framed(r, 1)])[0] for r in records]
+    for k, vector in enumerate(side):
+        assert loaded.nearest(vector, k=1)[0].id == records[k].id
+        z = loaded.project(vector[None])[0]
+        assert loaded.similarity(z)[k] == pytest.approx(1.0, abs=1e-2)  # the cosine of the view itself
+    loaded.set_metric(np.eye(loaded.embeddings.shape[1])[:3])
+    for k, vector in enumerate(side):
+        z = loaded.project(vector[None])[0]
+        assert loaded.similarity(z)[k] == pytest.approx(0.0, abs=1e-3)  # its own view: distance zero

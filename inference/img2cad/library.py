@@ -1,11 +1,14 @@
 """The retrieval library: training programs of one category with the frozen image embedding
-of their frontal render and their silhouettes, shipped small, so a photo's nearest programs
-are candidates.
+of their frontal render (and of their other renders, where the data has them) and their
+silhouettes, shipped small, so a photo's nearest programs are candidates.
 
 One `.npz` per category in weights/: the embeddings of the frontal views framed as
 pre-processing frames a photo (float16, L2-normalised, projected onto
 the library's first PCA_DIMS principal axes of the frozen encoder's pooled features, the
-projection stored with them), each program's silhouette bank (fit.bank: a ring of views,
+projection stored with them), optionally the same of every other view with the program each
+belongs to (a program is as near as its nearest view: a photo from the side or in a room
+looks more like another program's side or room view than like its own frontal render),
+each program's silhouette bank (fit.bank: a ring of views,
 bit-packed, xz-compressed: a third smaller than the npz's deflate), every program as
 zlib-compressed JSON, the object ids and styles, and the encoder's weights id (a library
 built with other features is refused).
@@ -71,9 +74,10 @@ class Neighbour:
 
 class Library:
     def __init__(self, category, mean, axes, embeddings, silhouettes, blobs, ids, styles, encoder_id, meta,
-                 metric=None):
+                 metric=None, view_embeddings=None, view_owners=None):
         self.category, self.mean, self.axes = category, mean, axes
         self.embeddings, self.silhouettes, self.blobs = embeddings, silhouettes, blobs
+        self.view_embeddings, self.view_owners = view_embeddings, view_owners  # other views, and their programs
         self.ids, self.styles, self.encoder_id, self.meta = ids, styles, encoder_id, meta
         self._silhouette_counts = None
         self.metric = None
@@ -88,6 +92,8 @@ class Library:
                              % (metric.shape, self.embeddings.shape[1]))
         self.metric = metric
         self._mapped = self.embeddings.astype(np.float32) @ self.metric.T
+        if self.view_embeddings is not None:
+            self._mapped_views = self.view_embeddings.astype(np.float32) @ self.metric.T
 
     def __len__(self):
         return len(self.ids)
@@ -110,10 +116,17 @@ class Library:
 
     def similarity(self, z):
         """Of every program to a query `z` in the library's space: the cosine, or with a learned
-        metric minus the squared distance under it."""
+        metric minus the squared distance under it; the best over the program's views."""
         if self.metric is None:
-            return self.embeddings.astype(np.float32) @ z
-        return -((self._mapped - self.metric @ z) ** 2).sum(axis=1)
+            out = self.embeddings.astype(np.float32) @ z
+            views = None if self.view_embeddings is None else self.view_embeddings.astype(np.float32) @ z
+        else:
+            mapped = self.metric @ z
+            out = -((self._mapped - mapped) ** 2).sum(axis=1)
+            views = None if self.view_embeddings is None else -((self._mapped_views - mapped) ** 2).sum(axis=1)
+        if views is not None:
+            np.maximum.at(out, self.view_owners, views)
+        return out
 
     def nearest(self, vector, k=1, mask=None):
         """The k nearest Neighbours of an image embedding, nearest first; with the photo's
@@ -133,6 +146,9 @@ class Library:
         offsets = np.cumsum([0] + [len(b) for b in self.blobs]).astype(np.int64)
         tmp = path + ".tmp.npz"
         extra = {} if self.metric is None else {"metric": self.metric.astype(np.float32)}
+        if self.view_embeddings is not None:
+            extra.update(view_embeddings=self.view_embeddings.astype(np.float16),
+                         view_owners=self.view_owners.astype(np.int32))
         np.savez_compressed(tmp, mean=self.mean.astype(np.float32), axes=self.axes.astype(np.float16),
                             embeddings=self.embeddings.astype(np.float16),
                             silhouettes_xz=np.frombuffer(lzma.compress(self.silhouettes.tobytes()), np.uint8),
@@ -162,7 +178,9 @@ def load(path):
             silhouettes = np.frombuffer(lzma.decompress(z["silhouettes_xz"].tobytes()), np.uint8).reshape(shape)
             return Library(meta["category"], z["mean"], z["axes"].astype(np.float32), z["embeddings"], silhouettes,
                            blobs, [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta,
-                           z["metric"] if "metric" in z.files else None)
+                           z["metric"] if "metric" in z.files else None,
+                           *((z["view_embeddings"], z["view_owners"].astype(np.int64)) if "view_owners" in z.files
+                             else (None, None)))
     except (OSError, ValueError, KeyError, lzma.LZMAError) as e:
         if isinstance(e, LibraryError):
             raise
@@ -186,8 +204,9 @@ def load_checked(path, encoder_id):
     return lib
 
 
-def build(records, encoder, category, progress=None, basis=None):
-    """A Library of the records' frontal views and silhouette banks (held-out styles left out).
+def build(records, encoder, category, progress=None, basis=None, views="frontal"):
+    """A Library of the records' frontal views and silhouette banks (held-out styles left out);
+    views="all" also embeds every other view of each record (the PCA stays the frontal views').
     `basis`: a Library whose embedding space (PCA mean and axes) and learned metric the new one
     takes over instead of its own PCA, so a library grown from more data keeps the distance
     learned for the old one (a metric is learned on one basis and means nothing on another)."""
@@ -195,10 +214,16 @@ def build(records, encoder, category, progress=None, basis=None):
     if not kept:
         raise ValueError("no %s objects outside the held-out styles to build a library from" % category)
     programs = [r.program() for r in kept]
-    vectors, silhouettes = [], []
+    vectors, silhouettes, other_vectors, others = [], [], [], []
     for i in range(0, len(kept), EMBED_BATCH):
-        vectors.append(encoder.embed([framed(r) for r in kept[i:i + EMBED_BATCH]]))
+        batch = kept[i:i + EMBED_BATCH]
+        vectors.append(encoder.embed([framed(r) for r in batch]))
         silhouettes.extend(bank.silhouettes(p) for p in programs[i:i + EMBED_BATCH])
+        if views == "all":
+            more = [(i + k, v) for k, r in enumerate(batch) for v in range(1, len(r.images))]
+            if more:
+                other_vectors.append(encoder.embed([framed(kept[k], v) for k, v in more]))
+                others.extend(more)
         if progress:
             progress(min(i + EMBED_BATCH, len(kept)), len(kept))
     vectors = np.concatenate(vectors).astype(np.float32)
@@ -211,8 +236,11 @@ def build(records, encoder, category, progress=None, basis=None):
     lib = Library(category, mean, axes, None, np.stack(silhouettes), [], [r.id for r in kept],
                   [r.style for r in kept], encoder.id, {})
     lib.embeddings = lib.project(vectors).astype(np.float16)
+    if others:
+        lib.view_embeddings = lib.project(np.concatenate(other_vectors)).astype(np.float16)
+        lib.view_owners = np.array([k for k, _ in others], np.int64)
     lib.blobs = [zlib.compress(program.dumps(p).encode("utf-8"), 9) for p in programs]
-    lib.meta = {"objects": len(kept), "styles": sorted(set(lib.styles)),
+    lib.meta = {"objects": len(kept), "styles": sorted(set(lib.styles)), "other_views": len(others),
                 "heldout_styles_excluded": list(dataset.HELDOUT_STYLES.get(category, ()))}
     if basis is not None and basis.metric is not None:
         lib.set_metric(basis.metric)
@@ -248,14 +276,15 @@ def main(args):
     try:
         lib = build(records, encoder, categories[0],
                     lambda done, total: print("\rembedding and drawing %d/%d" % (done, total), end="", file=sys.stderr),
-                    basis)
+                    basis, args.views)
     except ValueError as e:
         print("\nerror: %s" % e, file=sys.stderr)
         return 1
     out = args.out or shipped_path(categories[0])
     lib.meta["command"] = ("img2cad library build " + " ".join("--data %s" % d for d in args.data)
                            + " --split %s" % args.split + (" --finished" if args.finished else "")
-                           + ("" if basis is None else " --basis %s" % args.basis))
+                           + ("" if basis is None else " --basis %s" % args.basis)
+                           + ("" if args.views == "frontal" else " --views %s" % args.views))
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
     lib.save(out)
     print("\n%s: %d %s programs (%s)" % (out, len(lib), categories[0], ", ".join(lib.meta["styles"])), file=sys.stderr)
@@ -318,6 +347,8 @@ def add_parser(sub):
     b.add_argument("--finished", action="store_true",
                    help="take the finished samples of datasets still being made in shards (no manifest yet)")
     b.add_argument("--out", default=None, metavar="FILE", help="default: the shipped weights/library-<category>.npz")
+    b.add_argument("--views", default="frontal", choices=("frontal", "all"),
+                   help="embed each program's frontal view (default) or every view its data has")
     b.add_argument("--basis", default=None, metavar="FILE",
                    help="a library of the same category whose embedding space and learned metric to keep "
                         "(growing a library without learning its metric again)")
