@@ -1,6 +1,6 @@
 """The retrieval library: training programs of one category with the frozen image embedding
 of their frontal render (and of their other renders, where the data has them) and their
-silhouettes, shipped small, so a photo's nearest programs are candidates.
+silhouettes, shipped with the models, so a photo's nearest programs are candidates.
 
 One `.npz` per category in weights/: the embeddings of the frontal views framed as
 pre-processing frames a photo (float16, L2-normalised, projected onto
