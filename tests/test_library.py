@@ -209,3 +209,16 @@ def test_a_program_is_as_near_as_its_nearest_view(tmp_path):
     for k, vector in enumerate(side):
         z = loaded.project(vector[None])[0]
         assert loaded.similarity(z)[k] == pytest.approx(0.0, abs=1e-3)  # its own view: distance zero
+
+
+def test_the_build_command_embeds_every_view_and_grows_in_its_basis(tmp_path):
+    root = generate_dataset(str(tmp_path / "chair"), "chair", 4, seed=6, views=2)
+    first, grown = str(tmp_path / "first.npz"), str(tmp_path / "grown.npz")
+    assert run_cli(["library", "build", "--data", root, "--split", "all", "--views", "all", "--out", first]) == 0
+    lib = library.load(first)
+    assert len(lib.view_owners) == len(lib) and lib.meta["command"].endswith("--views all")
+    assert run_cli(["library", "build", "--data", root, "--split", "all", "--basis", first, "--out", grown]) == 0
+    again = library.load(grown)
+    assert np.array_equal(again.axes, lib.axes) and again.view_embeddings is None
+    assert np.allclose(again.embeddings.astype(np.float32), lib.embeddings.astype(np.float32))
+    assert again.meta["command"].endswith("--basis %s" % first)
