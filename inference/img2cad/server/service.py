@@ -77,7 +77,10 @@ class Limits:
     """What one connection may cost, before and after it has shown the token."""
 
     connections: int = 64  # open at once; more are answered "busy" and closed
-    unauthenticated_per_peer: int = 8  # of one address (all Unix-socket peers are one); one more closes the oldest
+    # of one address (all Unix-socket peers are one); one more closes the oldest. At least as many as local
+    # clients may connect at once: at 8, twenty clients connecting together on busy cores closed each other
+    # before their first line was read (a CI run, 2026-12-18)
+    unauthenticated_per_peer: int = 32
     auth_timeout_s: float = 5.0  # from connecting to the first request with the right token
     idle_timeout_s: float = 300.0  # an authenticated connection that sends nothing for this long is closed
     unauthenticated_bytes: int = protocol.MAX_UNAUTHENTICATED_BYTES  # per line, until the token is shown
