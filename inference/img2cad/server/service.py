@@ -381,6 +381,8 @@ class Server:
             return None
         if request.id is not None:
             connection.send(protocol.result_line(request.id, result))
+        if request.method == "shutdown":  # after the reply: the process may end as soon as the server stops
+            self.shutdown()
         return None
 
     # ---------------------------------------------------------------- methods
@@ -403,8 +405,7 @@ class Server:
         return {"job": number, "cancelled": True}
 
     def _shutdown(self, params):
-        self.shutdown()
-        return {"stopping": True}
+        return {"stopping": True}  # dispatch stops the server once this reply is sent
 
     # ---------------------------------------------------------------- the queue and its worker
 
