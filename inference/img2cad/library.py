@@ -80,7 +80,7 @@ class Library:
         self.view_embeddings, self.view_owners = view_embeddings, view_owners  # other views, and their programs
         self.ids, self.styles, self.encoder_id, self.meta = ids, styles, encoder_id, meta
         self._silhouette_counts = None
-        self.metric = None
+        self.metric = self._mapped = self._mapped_views = None
         if metric is not None:
             self.set_metric(metric)
 
@@ -117,16 +117,16 @@ class Library:
     def similarity(self, z):
         """Of every program to a query `z` in the library's space: the cosine, or with a learned
         metric minus the squared distance under it; the best over the program's views."""
-        if self.metric is None:
-            out = self.embeddings.astype(np.float32) @ z
-            views = None if self.view_embeddings is None else self.view_embeddings.astype(np.float32) @ z
-        else:
-            mapped = self.metric @ z
-            out = -((self._mapped - mapped) ** 2).sum(axis=1)
-            views = None if self.view_embeddings is None else -((self._mapped_views - mapped) ** 2).sum(axis=1)
-        if views is not None:
-            np.maximum.at(out, self.view_owners, views)
+        out = self._row_similarity(self.embeddings, self._mapped, z)
+        if self.view_embeddings is not None:
+            np.maximum.at(out, self.view_owners, self._row_similarity(self.view_embeddings, self._mapped_views, z))
         return out
+
+    def _row_similarity(self, rows, mapped, z):
+        """Of each embedding row (`mapped`: the rows under the metric) to `z`."""
+        if self.metric is None:
+            return rows.astype(np.float32) @ z
+        return -((mapped - self.metric @ z) ** 2).sum(axis=1)
 
     def nearest(self, vector, k=1, mask=None):
         """The k nearest Neighbours of an image embedding, nearest first; with the photo's
@@ -176,11 +176,11 @@ def load(path):
                 raise LibraryError(path, "silhouettes of another bank (%s); rebuild it with `img2cad library build`"
                                    % (shape[1:],))
             silhouettes = np.frombuffer(lzma.decompress(z["silhouettes_xz"].tobytes()), np.uint8).reshape(shape)
+            views = "view_owners" in z.files
             return Library(meta["category"], z["mean"], z["axes"].astype(np.float32), z["embeddings"], silhouettes,
                            blobs, [str(v) for v in z["ids"]], [str(v) for v in z["styles"]], meta["encoder"], meta,
                            z["metric"] if "metric" in z.files else None,
-                           *((z["view_embeddings"], z["view_owners"].astype(np.int64)) if "view_owners" in z.files
-                             else (None, None)))
+                           z["view_embeddings"] if views else None, z["view_owners"].astype(np.int64) if views else None)
     except (OSError, ValueError, KeyError, lzma.LZMAError) as e:
         if isinstance(e, LibraryError):
             raise
